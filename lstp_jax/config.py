@@ -1,0 +1,287 @@
+"""Typed, frozen configuration of the simulator (SPEC §2-§6).
+
+Every number of the spec lives here as a field with the spec's default, grouped by concern.
+Configs are frozen (hashable) dataclasses so they can be closed over by ``jax.jit``.
+``preset(name)`` returns the curriculum / evaluation presets; ``Config.without_noise()``
+switches every noise source off; ``Config.validate()`` raises ``ValueError`` naming the
+offending field and its allowed range.
+
+Search for a spec number here: e.g. ``beam_count`` (130), ``arrival_radius`` (0.1),
+``buffer_len`` (300), ``max_steps`` (2500).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+SHAPES = ("sphere", "cube", "capsule", "cylinder")
+"""Obstacle shape names; their index is the integer shape id used in arrays."""
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """The robot body and its command limits (SPEC §2)."""
+
+    radius: float = 0.18  # m, disk (orig: Kobuki base cylinder 0.176 m)
+    v_max: float = 1.0  # m/s, linear speed in [0, v_max]
+    w_max: float = math.pi  # rad/s, angular speed in [-w_max, w_max]
+    dt: float = 1.0 / 60.0  # s, control period (60 Hz)
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """The 2D LiDAR and the observation built from it (SPEC §2)."""
+
+    beam_count: int = 130
+    fov: float = math.pi  # rad, centred on the heading; beam 0 on the right
+    max_range: float = 4.0  # m, from the robot centre
+    noise_std: float = 0.01  # m, additive Gaussian
+    noise_clip: float = 0.01  # m, noise clipped to +-noise_clip
+    dropout: float = 0.0  # probability that a beam reads max range
+    frames: int = 5  # frame stack, oldest first
+    goal_clip: float = 4.0  # m, goal distance feature clipped to (0, goal_clip]
+    broad_phase_k: int = 0  # >0: ray-cast only the k nearest obstacles (0: all)
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    """Differential drive, actuator limits and slip noise (SPEC §3)."""
+
+    wheel_separation: float = 0.16  # m (TurtleBot3 Burger)
+    wheel_accel_max: float = 6.0  # m/s^2, rate limit on each wheel's rim speed
+    slip_std: float = 0.02  # multiplicative wheel-speed error, std (resampled each step)
+    slip_clip: float = 0.06  # multiplicative error clipped to +-slip_clip
+    lateral_slip_std: float = 0.005  # m/s, sideways slip velocity, std
+    collision_bisections: int = 6  # bisection steps that stop motion at contact
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Arena, obstacles and start/goal placement (SPEC §4)."""
+
+    arena: tuple[float, float] = (8.0, 8.0)  # m, centred on the origin
+    num_agents: int = 1
+    num_obstacles: int = 30
+    shapes: tuple[str, ...] = SHAPES  # drawn uniformly from these
+    sphere_radius: float = 0.5
+    cube_size: float = 1.0
+    capsule_radius: float = 0.5
+    capsule_length: float = 2.0  # cylinder part; the stadium is 3 m x 1 m overall
+    cylinder_radius: float = 0.5
+    walls: bool = False  # add four boundary walls
+    wall_thickness: float = 0.1
+    start_clearance: float = 0.3  # m, start/goal point to every obstacle footprint
+    start_separation: float = 1.0  # m, between any two starts, and any two goals
+    min_goal_distance: float = 3.0  # m, start to goal
+    candidates: int = 512  # rejection-sampling budget per scene (points drawn at once)
+    pool_size: int = 128  # valid points kept for re-spawns and new goals
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """R = r_g + r_c (SPEC §5)."""
+
+    obstacle_reward: Literal["hs", "conventional"] = "hs"
+    arrival_radius: float = 0.1  # m
+    r_arrival: float = 2.0
+    w_goal: float = 3.5  # progress weight
+    r_collision: float = -2.0
+    collision_distance: float = 0.01  # m, clearance below which it is a collision
+    hs_coef: float = 0.05  # c_hs
+    hs_tau: float = 0.125  # s, predicted heading = w * hs_tau
+    hs_sigma: float = 0.1  # Gaussian std as a fraction of the field of view
+    hs_weight_sum: float = 0.5  # sum of the HS weights
+    proximity_coef: float = 0.03
+    proximity_distance: float = 1.0  # m, the proximity term applies below this min scan
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Local replay of near-failure states (SPEC §6)."""
+
+    enabled: bool = True
+    buffer_len: int = 300  # N, states kept per agent; restore N steps back
+    max_collisions: int = 3  # K: more collisions than this since a fresh start -> re-spawn
+    on_arrival: Literal["new_goal", "replay"] = "new_goal"
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """Episode limits and mode (SPEC §6)."""
+
+    max_steps: int = 2500  # T_max, then the whole scene is re-drawn
+    mode: Literal["train", "eval"] = "train"  # eval: no replay, finished agents freeze
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole environment configuration."""
+
+    name: str = "single-30"
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    episode: EpisodeConfig = field(default_factory=EpisodeConfig)
+
+    # -- derived / convenience -------------------------------------------------------------
+    def without_noise(self) -> "Config":
+        """The same config with every noise source (sensor, dropout, slip) off."""
+        return replace(
+            self,
+            lidar=replace(self.lidar, noise_std=0.0, dropout=0.0),
+            dynamics=replace(self.dynamics, slip_std=0.0, lateral_slip_std=0.0),
+        )
+
+    def eval_mode(self) -> "Config":
+        """Evaluation mode: no replay, finished agents freeze (SPEC §6)."""
+        return replace(self, episode=replace(self.episode, mode="eval"))
+
+    def override(self, **groups: dict[str, Any]) -> "Config":
+        """``cfg.override(robot={"dt": 1/40})``: replace fields group by group, validated."""
+        kw = {}
+        for g, vals in groups.items():
+            if g == "name":
+                kw["name"] = vals
+                continue
+            if not hasattr(self, g):
+                raise ValueError(f"unknown config group {g!r}; groups: {[f.name for f in dataclasses.fields(self)][1:]}")
+            sub = getattr(self, g)
+            names = {f.name for f in dataclasses.fields(sub)}
+            bad = set(vals) - names
+            if bad:
+                raise ValueError(f"unknown field(s) {sorted(bad)} in config group {g!r}; fields: {sorted(names)}")
+            kw[g] = replace(sub, **vals)
+        return replace(self, **kw).validate()
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @staticmethod
+    def from_dict(d: dict) -> "Config":
+        groups = {f.name: f.type for f in dataclasses.fields(Config)}
+        kw: dict[str, Any] = {}
+        classes = {
+            "robot": RobotConfig, "lidar": LidarConfig, "dynamics": DynamicsConfig,
+            "world": WorldConfig, "reward": RewardConfig, "replay": ReplayConfig,
+            "episode": EpisodeConfig,
+        }
+        for k, v in d.items():
+            if k == "name":
+                kw["name"] = v
+            elif k in classes:
+                cls = classes[k]
+                names = {f.name for f in dataclasses.fields(cls)}
+                vals = {}
+                for kk, vv in v.items():
+                    if kk not in names:
+                        raise ValueError(f"unknown field {k}.{kk} in config dict")
+                    if isinstance(vv, list):
+                        vv = tuple(vv)
+                    vals[kk] = vv
+                kw[k] = cls(**vals)
+            elif k not in groups:
+                raise ValueError(f"unknown config group {k!r} in config dict")
+        return Config(**kw).validate()
+
+    # -- validation ------------------------------------------------------------------------
+    def validate(self) -> "Config":
+        """Raise ValueError naming the field and the allowed range; return self if valid."""
+        r, l, dy, w, rw, rp, ep = (self.robot, self.lidar, self.dynamics, self.world,
+                                   self.reward, self.replay, self.episode)
+
+        def need(ok: bool, fieldname: str, value: Any, allowed: str) -> None:
+            if not ok:
+                raise ValueError(f"config field {fieldname} = {value!r} is invalid; allowed: {allowed}")
+
+        def pos(v, n):
+            need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0, n, v, "a finite number > 0")
+
+        def nonneg(v, n):
+            need(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, n, v, "a finite number >= 0")
+
+        pos(r.radius, "robot.radius")
+        pos(r.v_max, "robot.v_max")
+        pos(r.w_max, "robot.w_max")
+        pos(r.dt, "robot.dt")
+        need(isinstance(l.beam_count, int) and l.beam_count >= 2, "lidar.beam_count", l.beam_count, "an integer >= 2")
+        need(0 < l.fov <= 2 * math.pi, "lidar.fov", l.fov, "(0, 2*pi] rad")
+        pos(l.max_range, "lidar.max_range")
+        nonneg(l.noise_std, "lidar.noise_std")
+        nonneg(l.noise_clip, "lidar.noise_clip")
+        need(0.0 <= l.dropout < 1.0, "lidar.dropout", l.dropout, "[0, 1)")
+        need(isinstance(l.frames, int) and l.frames >= 1, "lidar.frames", l.frames, "an integer >= 1")
+        pos(l.goal_clip, "lidar.goal_clip")
+        need(isinstance(l.broad_phase_k, int) and l.broad_phase_k >= 0, "lidar.broad_phase_k", l.broad_phase_k,
+             "an integer >= 0 (0 = cast against every obstacle)")
+        pos(dy.wheel_separation, "dynamics.wheel_separation")
+        pos(dy.wheel_accel_max, "dynamics.wheel_accel_max")
+        nonneg(dy.slip_std, "dynamics.slip_std")
+        need(0 <= dy.slip_clip < 1, "dynamics.slip_clip", dy.slip_clip, "[0, 1)")
+        nonneg(dy.lateral_slip_std, "dynamics.lateral_slip_std")
+        need(isinstance(dy.collision_bisections, int) and dy.collision_bisections >= 0,
+             "dynamics.collision_bisections", dy.collision_bisections, "an integer >= 0")
+        need(len(w.arena) == 2 and all(isinstance(a, (int, float)) and a > 0 for a in w.arena),
+             "world.arena", w.arena, "(width, height) with both > 0 m")
+        need(isinstance(w.num_agents, int) and w.num_agents >= 1, "world.num_agents", w.num_agents, "an integer >= 1")
+        need(isinstance(w.num_obstacles, int) and w.num_obstacles >= 0, "world.num_obstacles", w.num_obstacles,
+             "an integer >= 0")
+        need(len(w.shapes) >= 1 and all(s in SHAPES for s in w.shapes), "world.shapes", w.shapes,
+             f"a non-empty subset of {SHAPES}")
+        for n in ("sphere_radius", "cube_size", "capsule_radius", "capsule_length", "cylinder_radius",
+                  "wall_thickness", "start_separation"):
+            pos(getattr(w, n), f"world.{n}")
+        nonneg(w.start_clearance, "world.start_clearance")
+        nonneg(w.min_goal_distance, "world.min_goal_distance")
+        need(isinstance(w.candidates, int) and w.candidates >= 8, "world.candidates", w.candidates, "an integer >= 8")
+        need(isinstance(w.pool_size, int) and 2 * w.num_agents <= w.pool_size <= w.candidates,
+             "world.pool_size", w.pool_size, f"an integer in [2*num_agents, candidates] = "
+             f"[{2 * w.num_agents}, {w.candidates}]")
+        # packing bound: disks of diameter start_separation must fit in the arena
+        cap = int((w.arena[0] / w.start_separation + 1) * (w.arena[1] / w.start_separation + 1))
+        need(w.num_agents <= cap // 2, "world.num_agents", w.num_agents,
+             f"at most {cap // 2} agents in a {w.arena[0]} x {w.arena[1]} m arena with "
+             f"start_separation {w.start_separation} m")
+        need(w.min_goal_distance < math.hypot(*w.arena), "world.min_goal_distance", w.min_goal_distance,
+             f"less than the arena diagonal {math.hypot(*w.arena):.2f} m")
+        need(rw.obstacle_reward in ("hs", "conventional"), "reward.obstacle_reward", rw.obstacle_reward,
+             "'hs' or 'conventional'")
+        pos(rw.arrival_radius, "reward.arrival_radius")
+        nonneg(rw.collision_distance, "reward.collision_distance")
+        pos(rw.hs_sigma, "reward.hs_sigma")
+        nonneg(rw.hs_tau, "reward.hs_tau")
+        pos(rw.hs_weight_sum, "reward.hs_weight_sum")
+        nonneg(rw.hs_coef, "reward.hs_coef")
+        nonneg(rw.proximity_coef, "reward.proximity_coef")
+        nonneg(rw.proximity_distance, "reward.proximity_distance")
+        need(isinstance(rp.buffer_len, int) and rp.buffer_len >= 1, "replay.buffer_len", rp.buffer_len,
+             "an integer >= 1")
+        need(isinstance(rp.max_collisions, int) and rp.max_collisions >= 0, "replay.max_collisions",
+             rp.max_collisions, "an integer >= 0")
+        need(rp.on_arrival in ("new_goal", "replay"), "replay.on_arrival", rp.on_arrival, "'new_goal' or 'replay'")
+        need(isinstance(ep.max_steps, int) and ep.max_steps >= 1, "episode.max_steps", ep.max_steps, "an integer >= 1")
+        need(ep.mode in ("train", "eval"), "episode.mode", ep.mode, "'train' or 'eval'")
+        return self
+
+
+PRESETS: dict[str, Config] = {
+    "single-5": Config(name="single-5", world=WorldConfig(arena=(8.0, 8.0), num_agents=1, num_obstacles=5)),
+    "single-30": Config(name="single-30", world=WorldConfig(arena=(8.0, 8.0), num_agents=1, num_obstacles=30)),
+    "multi-10": Config(name="multi-10", world=WorldConfig(arena=(10.0, 10.0), num_agents=10, num_obstacles=35)),
+}
+"""Curriculum stages / evaluation presets of SPEC §4."""
+
+
+def preset(name: str) -> Config:
+    """Return a preset config: ``single-5``, ``single-30`` or ``multi-10``."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; known presets: {sorted(PRESETS)}")
+    return PRESETS[name].validate()
