@@ -1,0 +1,293 @@
+"""Policy networks of SPEC §7 in Flax linen: LSTP-Net and the paper's GRU, Linear and CNN baselines.
+
+Every network is called as ``net.apply(params, scans, state)`` with
+
+* ``scans``: (B, F, N) float32 LiDAR frame stack in metres, oldest frame first
+  (F = 5 frames of N = 130 beams by default);
+* ``state``: (B, 4) float32 ``[goal_distance, goal_heading, v, w]`` (m, rad, m/s, rad/s);
+
+and returns ``(mean (B, 2), log_std (2,), value (B,))``: the mean of the Gaussian over the
+pre-squashing action ``a``, the state-independent learned log standard deviation (initialised
+to 0) and the critic's value. ``command_from_action`` maps ``a`` to ``(v, w)`` (SPEC §2).
+
+Input normalisation (done inside every network; the scales are module attributes with the
+spec defaults, so an exported policy records them and the numpy runtime repeats them):
+
+====================  ==========================  =================
+input                 divided by                  attribute (default)
+====================  ==========================  =================
+scan ranges           LiDAR max range             ``max_range`` (4 m)
+goal distance         goal clip distance          ``goal_clip`` (4 m)
+goal heading          pi                          ``heading_scale`` (pi)
+linear speed v        v_max                       ``v_max`` (1 m/s)
+angular speed w       w_max                       ``w_max`` (pi rad/s)
+====================  ==========================  =================
+
+so every input lies in [0, 1] or [-1, 1]. ``network_kwargs(config)`` derives these scales from
+an environment ``Config``.
+
+The GRU is implemented here as an explicit loop over the (static, small) number of frames
+with the gate weights of the three gates concatenated (one input projection for all frames at
+once, one recurrent matmul per step). Its equations are exactly those of
+``flax.linen.GRUCell`` (tested against it)::
+
+    r  = sigmoid(x W_ir + b_ir + h W_hr)
+    z  = sigmoid(x W_iz + b_iz + h W_hz)
+    n  = tanh(x W_in + b_in + r * (h W_hn + b_hn))
+    h' = (1 - z) * n + z * h
+
+with h_0 = 0. Parameters per GRU layer: ``wi`` (in, 3H) = [W_ir | W_iz | W_in], ``bi`` (3H,),
+``wh`` (H, 3H) = [W_hr | W_hz | W_hn], ``bhn`` (H,). This avoids depending on the
+``flax.linen.RNN`` API, which changed between Flax releases.
+
+Parameter count of LSTP-Net (exact, checked by the tests): **1,350,789**, against the original
+PyTorch code's 1,351,813. The difference is 1,024 = 2 layers x 2 bias vectors x 256: a PyTorch
+GRU layer has two bias vectors per gate (b_ih and b_hh, 6 x 256), Flax's GRUCell equations have
+four (b_ir, b_iz, b_in, b_hn: the b_hr / b_hz of PyTorch are redundant with b_ir / b_iz because
+they are simply summed). Everything else has the same count in both::
+
+    GRU layer 1 (Flax)   130*768 + 768 + 256*768 + 256       =   297,472   (PyTorch 297,984)
+    GRU layer 2 (Flax)   256*768 + 768 + 256*768 + 256       =   394,240   (PyTorch 394,752)
+    attention            3*(256*256 + 256) + (256*256 + 256) =   263,168
+    W_enc 4->256         4*256 + 256                         =     1,280
+    W_res 256->256       256*256 + 256                       =    65,792
+    actor 512-256-128-2  131,328 + 32,896 + 258              =   164,482
+    critic 512-256-128-1 131,328 + 32,896 + 129              =   164,353
+    log_std                                                  =         2
+    total                                                      1,350,789   (PyTorch 1,351,813)
+
+Initialisation: kernels lecun-normal (Flax default), GRU recurrent kernels orthogonal per gate
+(as GRUCell), biases zero; the actor's output layer is scaled by 0.01 so that an untrained policy
+starts near a = 0 (v = v_max / 2, w = 0), a common PPO choice.
+
+The CNN baseline treats the F frames as channels: Conv1d(F->32, k5, s2) ReLU,
+Conv1d(32->32, k3, s2) ReLU (VALID padding: 130 -> 63 -> 31 positions), flatten (31*32 = 992,
+position-major as Flax's (B, L, C) layout gives), Dense 256 ReLU, concat the normalised 4-d
+state, Dense 128 ReLU, then a linear actor head (2) and a linear critic head (1) on that shared
+128-d feature.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+POLICIES = ("lstp", "gru", "linear", "cnn")
+"""The policy names accepted by ``make_network``."""
+
+Array = jax.Array
+
+
+# ------------------------------------------------------------------------------------------
+# helpers
+# ------------------------------------------------------------------------------------------
+def command_from_action(a: Array, v_max: float, w_max: float) -> tuple[Array, Array]:
+    """Map a pre-squashing action a (..., 2) to (v, w) (SPEC §2).
+
+    ``v = v_max * (tanh(a0) + 1) / 2`` in [0, v_max], ``w = w_max * tanh(a1)`` in [-w_max, w_max].
+    """
+    a = jnp.asarray(a)
+    v = v_max * (jnp.tanh(a[..., 0]) + 1.0) * 0.5
+    w = w_max * jnp.tanh(a[..., 1])
+    return v, w
+
+
+def network_kwargs(config: Any) -> dict[str, float]:
+    """The normalisation scales of ``make_network`` taken from an environment ``Config``."""
+    return dict(
+        max_range=float(config.lidar.max_range),
+        goal_clip=float(config.lidar.goal_clip),
+        v_max=float(config.robot.v_max),
+        w_max=float(config.robot.w_max),
+    )
+
+
+def _stacked_orthogonal(n_blocks: int) -> Callable:
+    """Initialiser of an (H, n_blocks*H) kernel: n_blocks independent orthogonal (H, H) blocks."""
+    ortho = nn.initializers.orthogonal()
+
+    def init(key, shape, dtype=jnp.float32):
+        rows, cols = shape
+        assert cols == n_blocks * rows, shape
+        keys = jax.random.split(key, n_blocks)
+        return jnp.concatenate([ortho(k, (rows, rows), dtype) for k in keys], axis=1)
+
+    return init
+
+
+def _normalise(m: nn.Module, scans: Array, state: Array) -> tuple[Array, Array]:
+    """Shared input normalisation of module ``m`` (see the module docstring)."""
+    scans = jnp.asarray(scans, jnp.float32) / m.max_range
+    scale = jnp.array([m.goal_clip, m.heading_scale, m.v_max, m.w_max], jnp.float32)
+    state = jnp.asarray(state, jnp.float32) / scale
+    return scans, state
+
+
+class GRU(nn.Module):
+    """One GRU layer over the time axis of (B, T, D) inputs, h_0 = 0; returns (B, T, H).
+
+    Equations and initialisers are those of ``flax.linen.GRUCell`` (module docstring), with the
+    three gates' kernels concatenated: ``wi`` (D, 3H), ``bi`` (3H,), ``wh`` (H, 3H), ``bhn`` (H,).
+    """
+
+    features: int
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        H = self.features
+        wi = self.param("wi", nn.initializers.lecun_normal(), (x.shape[-1], 3 * H))
+        bi = self.param("bi", nn.initializers.zeros_init(), (3 * H,))
+        wh = self.param("wh", _stacked_orthogonal(3), (H, 3 * H))
+        bhn = self.param("bhn", nn.initializers.zeros_init(), (H,))
+        xi = x @ wi + bi  # (B, T, 3H): input projection of every step at once
+        h = jnp.zeros(x.shape[:-2] + (H,), x.dtype)
+        outs = []
+        for t in range(x.shape[-2]):  # T is static and small (5): unrolled
+            hh = h @ wh
+            r = nn.sigmoid(xi[..., t, :H] + hh[..., :H])
+            z = nn.sigmoid(xi[..., t, H:2 * H] + hh[..., H:2 * H])
+            n = jnp.tanh(xi[..., t, 2 * H:] + r * (hh[..., 2 * H:] + bhn))
+            h = (1.0 - z) * n + z * h
+            outs.append(h)
+        return jnp.stack(outs, axis=-2)
+
+
+class MLP(nn.Module):
+    """Dense layers with an activation after every layer but the last."""
+
+    features: Sequence[int]
+    activation: Callable = nn.elu
+    last_kernel_scale: float = 1.0
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        for i, f in enumerate(self.features):
+            last = i == len(self.features) - 1
+            init = nn.initializers.variance_scaling(
+                self.last_kernel_scale ** 2 if last else 1.0, "fan_in", "truncated_normal")
+            x = nn.Dense(f, kernel_init=init, name=f"dense_{i}")(x)
+            if not last:
+                x = self.activation(x)
+        return x
+
+
+# ------------------------------------------------------------------------------------------
+# LSTP-Net and its GRU / Linear ablations
+# ------------------------------------------------------------------------------------------
+class LSTPNet(nn.Module):
+    """LSTP-Net (SPEC §7) and its two ablations, chosen by ``encoder`` / ``attention``.
+
+    * ``encoder="gru"``, ``attention=True``: LSTP-Net (``make_network("lstp")``);
+    * ``encoder="gru"``, ``attention=False``: GRU policy, C = H at the last frame;
+    * ``encoder="linear"``, ``attention=True``: Linear policy, per-frame Dense 130->256 ELU
+      ->256 ELU instead of the GRU.
+
+    Parameters (top-level names): ``gru_0``/``gru_1`` (or ``frame_0``/``frame_1``),
+    ``attention`` (query/key/value/out), ``state_enc``, ``state_res``, ``actor``, ``critic``,
+    ``log_std``.
+    """
+
+    encoder: str = "gru"
+    attention: bool = True
+    hidden: int = 256
+    gru_layers: int = 2
+    heads: int = 4
+    state_features: int = 256
+    mlp: Sequence[int] = (256, 128)
+    action_dim: int = 2
+    max_range: float = 4.0
+    goal_clip: float = 4.0
+    heading_scale: float = math.pi
+    v_max: float = 1.0
+    w_max: float = math.pi
+
+    @nn.compact
+    def __call__(self, scans: Array, state: Array) -> tuple[Array, Array, Array]:
+        x, s = _normalise(self, scans, state)
+        if self.encoder == "gru":
+            h = x
+            for i in range(self.gru_layers):
+                h = GRU(self.hidden, name=f"gru_{i}")(h)
+        elif self.encoder == "linear":
+            h = nn.elu(nn.Dense(self.hidden, name="frame_0")(x))
+            h = nn.elu(nn.Dense(self.hidden, name="frame_1")(h))
+        else:
+            raise ValueError(f"unknown encoder {self.encoder!r}; allowed: 'gru', 'linear'")
+        if self.attention:
+            c = nn.MultiHeadDotProductAttention(
+                num_heads=self.heads, qkv_features=self.hidden, out_features=self.hidden,
+                name="attention")(h[..., -1:, :], h, h)[..., 0, :]
+        else:
+            c = h[..., -1, :]
+        e = nn.Dense(self.state_features, name="state_enc")(s)
+        sb = nn.Dense(self.state_features, name="state_res")(nn.elu(e) + e)
+        data = jnp.concatenate([c, sb], axis=-1)
+        mean = MLP(tuple(self.mlp) + (self.action_dim,), nn.elu, 0.01, name="actor")(data)
+        value = MLP(tuple(self.mlp) + (1,), nn.elu, 1.0, name="critic")(data)[..., 0]
+        log_std = self.param("log_std", nn.initializers.zeros_init(), (self.action_dim,))
+        return mean, log_std, value
+
+
+class CNNPolicy(nn.Module):
+    """The CNN baseline (Long et al. 2018 / Fan et al. 2020 as adapted by the original code).
+
+    Parameters: ``conv_0``, ``conv_1``, ``dense_0`` (flatten->256), ``dense_1`` (256+4->128),
+    ``actor`` (128->2), ``critic`` (128->1), ``log_std``.
+    """
+
+    channels: Sequence[int] = (32, 32)
+    kernels: Sequence[int] = (5, 3)
+    strides: Sequence[int] = (2, 2)
+    dense: Sequence[int] = (256, 128)
+    action_dim: int = 2
+    max_range: float = 4.0
+    goal_clip: float = 4.0
+    heading_scale: float = math.pi
+    v_max: float = 1.0
+    w_max: float = math.pi
+
+    @nn.compact
+    def __call__(self, scans: Array, state: Array) -> tuple[Array, Array, Array]:
+        x, s = _normalise(self, scans, state)
+        x = jnp.swapaxes(x, -1, -2)  # (B, N, F): frames are the channels
+        for i, (c, k, st) in enumerate(zip(self.channels, self.kernels, self.strides)):
+            x = nn.relu(nn.Conv(c, (k,), strides=(st,), padding="VALID", name=f"conv_{i}")(x))
+        x = x.reshape(x.shape[:-2] + (-1,))
+        x = nn.relu(nn.Dense(self.dense[0], name="dense_0")(x))
+        x = jnp.concatenate([x, s], axis=-1)
+        x = nn.relu(nn.Dense(self.dense[1], name="dense_1")(x))
+        mean = nn.Dense(self.action_dim, kernel_init=nn.initializers.variance_scaling(
+            1e-4, "fan_in", "truncated_normal"), name="actor")(x)
+        value = nn.Dense(1, name="critic")(x)[..., 0]
+        log_std = self.param("log_std", nn.initializers.zeros_init(), (self.action_dim,))
+        return mean, log_std, value
+
+
+# ------------------------------------------------------------------------------------------
+# factory and utilities
+# ------------------------------------------------------------------------------------------
+def make_network(name: str, **kwargs: Any) -> nn.Module:
+    """The Flax module of policy ``name`` (one of ``POLICIES``); kwargs override attributes."""
+    if name == "lstp":
+        return LSTPNet(encoder="gru", attention=True, **kwargs)
+    if name == "gru":
+        return LSTPNet(encoder="gru", attention=False, **kwargs)
+    if name == "linear":
+        return LSTPNet(encoder="linear", attention=True, **kwargs)
+    if name == "cnn":
+        return CNNPolicy(**kwargs)
+    raise ValueError(f"unknown policy {name!r}; allowed: {', '.join(POLICIES)}")
+
+
+def init_params(net: nn.Module, key: Array, frames: int = 5, beams: int = 130) -> Any:
+    """Initialise ``net``'s parameters for (frames, beams) scans (batch of 1 dummy input)."""
+    return net.init(key, jnp.zeros((1, frames, beams), jnp.float32), jnp.zeros((1, 4), jnp.float32))
+
+
+def param_count(params: Any) -> int:
+    """Total number of scalars in a parameter pytree."""
+    return int(sum(np.prod(np.shape(x)) for x in jax.tree_util.tree_leaves(params)))

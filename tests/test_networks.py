@@ -1,0 +1,203 @@
+"""Tests of lstp_jax.networks (SPEC §7): parameter counts, layer shapes, outputs, jit, batching."""
+from __future__ import annotations
+
+import math
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lstp_jax.config import preset
+from lstp_jax.networks import (POLICIES, GRU, command_from_action, init_params, make_network,
+                               network_kwargs, param_count)
+
+B = 4  # one batch size for every jitted call: each net compiles once
+
+
+def _dense(i, o):
+    return {"kernel": (i, o), "bias": (o,)}
+
+
+def _gru(i, h=256):
+    return {"wi": (i, 3 * h), "bi": (3 * h,), "wh": (h, 3 * h), "bhn": (h,)}
+
+
+_HEAD = {
+    "actor": {"dense_0": _dense(512, 256), "dense_1": _dense(256, 128), "dense_2": _dense(128, 2)},
+    "critic": {"dense_0": _dense(512, 256), "dense_1": _dense(256, 128), "dense_2": _dense(128, 1)},
+    "state_enc": _dense(4, 256),
+    "state_res": _dense(256, 256),
+    "log_std": (2,),
+}
+_ATTN = {"attention": {"query": {"kernel": (256, 4, 64), "bias": (4, 64)},
+                       "key": {"kernel": (256, 4, 64), "bias": (4, 64)},
+                       "value": {"kernel": (256, 4, 64), "bias": (4, 64)},
+                       "out": {"kernel": (4, 64, 256), "bias": (256,)}}}
+EXPECTED_SHAPES = {
+    "lstp": {**_HEAD, **_ATTN, "gru_0": _gru(130), "gru_1": _gru(256)},
+    "gru": {**_HEAD, "gru_0": _gru(130), "gru_1": _gru(256)},
+    "linear": {**_HEAD, **_ATTN, "frame_0": _dense(130, 256), "frame_1": _dense(256, 256)},
+    "cnn": {"conv_0": {"kernel": (5, 5, 32), "bias": (32,)},  # (k, C_in, C_out)
+            "conv_1": {"kernel": (3, 32, 32), "bias": (32,)},
+            "dense_0": _dense(31 * 32, 256),  # 130 -> 63 -> 31 positions
+            "dense_1": _dense(256 + 4, 128),
+            "actor": _dense(128, 2), "critic": _dense(128, 1), "log_std": (2,)},
+}
+
+
+@pytest.fixture(scope="module")
+def nets():
+    out = {}
+    for i, name in enumerate(POLICIES):
+        net = make_network(name)
+        params = init_params(net, jax.random.key(i))
+        out[name] = (net, params, jax.jit(net.apply))
+    return out
+
+
+@pytest.fixture(scope="module")
+def inputs():
+    rng = np.random.default_rng(0)
+    scans = rng.uniform(0.0, 4.0, (B, 5, 130)).astype(np.float32)
+    state = np.stack([rng.uniform(0.01, 4.0, B), rng.uniform(-math.pi, math.pi, B),
+                      rng.uniform(0.0, 1.0, B), rng.uniform(-math.pi, math.pi, B)], 1).astype(np.float32)
+    return scans, state
+
+
+def test_lstp_param_count_vs_original():
+    # PyTorch (original): 1,351,813. Flax GRUCell equations have 4 bias vectors per GRU layer
+    # instead of PyTorch's 6 (b_hr, b_hz are redundant with b_ir, b_iz): 2 layers x 2 x 256 fewer.
+    gru = (130 * 768 + 768 + 256 * 768 + 256) + (256 * 768 + 768 + 256 * 768 + 256)
+    attn = 3 * (256 * 256 + 256) + (256 * 256 + 256)
+    state = (4 * 256 + 256) + (256 * 256 + 256)
+    actor = (512 * 256 + 256) + (256 * 128 + 128) + (128 * 2 + 2)
+    critic = (512 * 256 + 256) + (256 * 128 + 128) + (128 * 1 + 1)
+    ours = gru + attn + state + actor + critic + 2
+    assert ours == 1_350_789 == 1_351_813 - 2 * 2 * 256
+    params = jax.eval_shape(lambda: init_params(make_network("lstp"), jax.random.key(0)))
+    assert param_count(params) == 1_350_789
+
+
+def test_param_counts_all():
+    counts = {n: param_count(jax.eval_shape(lambda n=n: init_params(make_network(n), jax.random.key(0))))
+              for n in POLICIES}
+    gru_enc = 297_472 + 394_240
+    assert counts["gru"] == 1_350_789 - 263_168
+    assert counts["linear"] == 1_350_789 - gru_enc + (130 * 256 + 256) + (256 * 256 + 256)
+    assert counts["cnn"] == (5 * 5 * 32 + 32) + (3 * 32 * 32 + 32) + (992 * 256 + 256) \
+        + (260 * 128 + 128) + 258 + 129 + 2
+
+
+@pytest.mark.parametrize("name", POLICIES)
+def test_layer_shapes(nets, name):
+    _, params, _ = nets[name]
+    shapes = _shapes(params["params"])
+    assert shapes == EXPECTED_SHAPES[name]
+    assert set(params) == {"params"}
+
+
+def _shapes(d):
+    return {k: _shapes(v) for k, v in d.items()} if hasattr(d, "items") else tuple(d.shape)
+
+
+@pytest.mark.parametrize("name", POLICIES)
+def test_outputs_shapes_finite_jit(nets, inputs, name):
+    net, params, apply = nets[name]
+    mean, log_std, value = apply(params, *inputs)
+    assert mean.shape == (B, 2) and log_std.shape == (2,) and value.shape == (B,)
+    assert mean.dtype == jnp.float32 and value.dtype == jnp.float32
+    for x in (mean, log_std, value):
+        assert np.all(np.isfinite(np.asarray(x)))
+    np.testing.assert_array_equal(np.asarray(log_std), 0.0)  # learned, initialised to 0
+    # jit and eager agree
+    m2, _, v2 = net.apply(params, *inputs)
+    np.testing.assert_allclose(np.asarray(m2), np.asarray(mean), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(v2), np.asarray(value), atol=1e-5)
+    # extreme but valid inputs stay finite
+    z = apply(params, np.zeros((B, 5, 130), np.float32), np.zeros((B, 4), np.float32))
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in z)
+
+
+@pytest.mark.parametrize("name", POLICIES)
+def test_batch_independence(nets, inputs, name):
+    _, params, apply = nets[name]
+    scans, state = inputs
+    m1, _, v1 = apply(params, scans, state)
+    scans2, state2 = scans.copy(), state.copy()
+    scans2[1:] = np.random.default_rng(5).uniform(0, 4, scans2[1:].shape)
+    state2[1:] = state2[1:][::-1] * 0.5
+    m2, _, v2 = apply(params, scans2, state2)
+    np.testing.assert_allclose(np.asarray(m2)[0], np.asarray(m1)[0], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(v2)[0], np.asarray(v1)[0], atol=1e-6)
+    assert not np.allclose(np.asarray(m2)[1:], np.asarray(m1)[1:], atol=1e-7)
+
+
+@pytest.mark.parametrize("name", POLICIES)
+def test_every_frame_and_state_matters(nets, inputs, name):
+    _, params, apply = nets[name]
+    scans, state = inputs
+    _, _, v0 = apply(params, scans, state)
+    s2 = scans.copy()
+    s2[:, 0] = 4.0 - s2[:, 0]  # change the oldest frame only
+    _, _, v1 = apply(params, s2, state)
+    assert np.all(np.abs(np.asarray(v1) - np.asarray(v0)) > 1e-7)
+    st2 = state.copy()
+    st2[:, 1] *= -1.0
+    _, _, v2 = apply(params, scans, st2)
+    assert np.all(np.abs(np.asarray(v2) - np.asarray(v0)) > 1e-7)
+
+
+def test_normalisation_scales(nets, inputs):
+    """Scaling the inputs and the matching normalisation attributes together changes nothing."""
+    _, params, apply = nets["lstp"]
+    scans, state = inputs
+    ref = apply(params, scans, state)
+    net2 = make_network("lstp", max_range=8.0, goal_clip=2.0, v_max=0.5, w_max=2.0)
+    state2 = state * np.array([0.5, 1.0, 0.5, 2.0 / math.pi], np.float32)
+    out = jax.jit(net2.apply)(params, scans * 2.0, state2)
+    for a, b in zip(out, ref):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
+    kw = network_kwargs(preset("single-30"))
+    assert kw == dict(max_range=4.0, goal_clip=4.0, v_max=1.0, w_max=math.pi)
+
+
+def test_gru_matches_flax_grucell():
+    x = jax.random.normal(jax.random.key(1), (3, 5, 7))
+    gru = GRU(6)
+    p = gru.init(jax.random.key(2), x)["params"]
+    H = 6
+    cp = {}
+    for j, g in enumerate("rzn"):
+        cp["i" + g] = {"kernel": p["wi"][:, j * H:(j + 1) * H], "bias": p["bi"][j * H:(j + 1) * H]}
+        cp["h" + g] = {"kernel": p["wh"][:, j * H:(j + 1) * H]}
+    cp["hn"]["bias"] = p["bhn"]
+    cell = nn.GRUCell(H)
+    h = jnp.zeros((3, H))
+    outs = []
+    for t in range(5):
+        h, _ = cell.apply({"params": cp}, h, x[:, t])
+        outs.append(h)
+    ref = jnp.stack(outs, 1)
+    got = gru.apply({"params": p}, x)
+    assert got.shape == (3, 5, H)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(ref), atol=1e-6)
+    # each recurrent block is orthogonal, as GRUCell's recurrent_kernel_init
+    for j in range(3):
+        w = np.asarray(p["wh"][:, j * H:(j + 1) * H])
+        np.testing.assert_allclose(w.T @ w, np.eye(H), atol=1e-5)
+
+
+def test_make_network_unknown():
+    with pytest.raises(ValueError, match="lstp, gru, linear, cnn"):
+        make_network("transformer")
+
+
+def test_command_from_action():
+    a = jnp.array([[0.0, 0.0], [100.0, -100.0], [-100.0, 100.0], [0.5, 0.25]])
+    v, w = command_from_action(a, 1.0, math.pi)
+    np.testing.assert_allclose(np.asarray(v), [0.5, 1.0, 0.0, (math.tanh(0.5) + 1) / 2], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(w), [0.0, -math.pi, math.pi, math.pi * math.tanh(0.25)], atol=1e-6)
+    v, w = command_from_action(jnp.array([0.0, 1.0]), 0.22, 2.84)
+    assert v.shape == () and abs(float(v) - 0.11) < 1e-7 and abs(float(w) - 2.84 * math.tanh(1.0)) < 1e-6
