@@ -1,0 +1,44 @@
+"""Goal, heading-stability (HS) and conventional obstacle rewards (SPEC §5)."""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .config import LidarConfig, RewardConfig
+from .sensor import beam_angles
+
+
+def hs_weights(w_cmd: jax.Array, lidar: LidarConfig, rw: RewardConfig) -> jax.Array:
+    """Gaussian beam weights centred on the predicted heading w * hs_tau, summing to hs_weight_sum.
+
+    w_cmd (A,) angular speed; returns (A, B). sigma = hs_sigma * fov.
+    """
+    ang = beam_angles(lidar)
+    mu = w_cmd[..., None] * rw.hs_tau
+    sig = rw.hs_sigma * lidar.fov
+    g = jnp.exp(-0.5 * ((ang - mu) / sig) ** 2)
+    return rw.hs_weight_sum * g / jnp.sum(g, axis=-1, keepdims=True)
+
+
+def proximity_penalty(z: jax.Array, lidar: LidarConfig, rw: RewardConfig) -> jax.Array:
+    """-proximity_coef (proximity_distance - min z) when min z < proximity_distance, else 0."""
+    zmin = jnp.min(z, axis=-1)
+    return jnp.where(zmin < rw.proximity_distance, -rw.proximity_coef * (rw.proximity_distance - zmin), 0.0)
+
+
+def obstacle_reward(z: jax.Array, w_cmd: jax.Array, lidar: LidarConfig, rw: RewardConfig) -> jax.Array:
+    """r_c without the collision case: HS (with proximity) or conventional (proximity only)."""
+    prox = proximity_penalty(z, lidar, rw)
+    if rw.obstacle_reward == "conventional":
+        return prox
+    w = hs_weights(w_cmd, lidar, rw)
+    hs = -rw.hs_coef * jnp.sum(w * (lidar.max_range - z), axis=-1)
+    return hs + prox
+
+
+def reward(dist_prev: jax.Array, dist_now: jax.Array, z: jax.Array, w_cmd: jax.Array,
+           arrived: jax.Array, collided: jax.Array, lidar: LidarConfig, rw: RewardConfig) -> jax.Array:
+    """R = r_g + r_c per agent; only r_arrival on the arrival step; r_collision on collision."""
+    r_g = rw.w_goal * (dist_prev - dist_now)
+    r_c = jnp.where(collided, rw.r_collision, obstacle_reward(z, w_cmd, lidar, rw))
+    return jnp.where(arrived, rw.r_arrival, r_g + r_c)
