@@ -1,0 +1,38 @@
+"""``python -m export CKPT --out DIR``: checkpoint -> DIR/weights.npz + DIR/policy.json (SPEC §11).
+
+The checkpoint is read with ``lstp_jax.checkpoint.load(CKPT)`` (attributes ``policy``,
+``params``, ``config``, ``meta``); the real work is ``export.export_policy``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m export", description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoint", help="checkpoint path (as written by lstp_jax.train)")
+    ap.add_argument("--out", required=True, type=Path, help="output directory")
+    args = ap.parse_args(argv)
+
+    from export import export_policy
+
+    try:
+        from lstp_jax.checkpoint import load
+    except ImportError as e:  # the checkpoint module is another developer's; say so clearly
+        print(f"error: cannot import lstp_jax.checkpoint ({e})", file=sys.stderr)
+        return 2
+    try:
+        loaded = load(args.checkpoint)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: cannot load checkpoint {args.checkpoint}: {e}", file=sys.stderr)
+        return 2
+    out = export_policy(loaded.policy, loaded.params, loaded.config, args.out, dict(loaded.meta))
+    print(f"exported {loaded.policy} policy (step {loaded.meta.get('step')}) to {out}/"
+          f"{{weights.npz,policy.json}}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,347 @@
+"""Tests of export/ (SPEC §11): exporter, numpy runtime vs Flax, LaserScan adapter, Navigator."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import textwrap
+import types
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from export import config_hash, export_policy
+from export.runtime import Navigator, Policy, goal_features, scan_to_frame, wrap_angle
+from lstp_jax.config import preset
+from lstp_jax.networks import POLICIES, command_from_action, init_params, make_network
+
+ROOT = Path(__file__).resolve().parents[1]
+CFG = preset("single-30")
+B = 8
+
+
+def _inputs(seed=0, b=B):
+    rng = np.random.default_rng(seed)
+    scans = rng.uniform(0.0, 4.0, (b, 5, 130)).astype(np.float32)
+    goal = np.stack([rng.uniform(1e-6, 4.0, b), rng.uniform(-math.pi, math.pi, b)], 1).astype(np.float32)
+    vel = np.stack([rng.uniform(0.0, 1.0, b), rng.uniform(-math.pi, math.pi, b)], 1).astype(np.float32)
+    return scans, goal, vel
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """Per policy: (params, export dir, Flax mean / v / w on _inputs())."""
+    scans, goal, vel = _inputs()
+    out = {}
+    for i, name in enumerate(POLICIES):
+        net = make_network(name)
+        params = init_params(net, jax.random.key(i))
+        # perturb so that the (tiny-initialised) action head gives O(1) outputs
+        leaves, tree = jax.tree_util.tree_flatten(params)
+        keys = jax.random.split(jax.random.key(100 + i), len(leaves))
+        leaves = [x + 0.05 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)]
+        params = jax.tree_util.tree_unflatten(tree, leaves)
+        d = export_policy(name, params, CFG, tmp_path_factory.mktemp(name),
+                          {"step": 1234, "config_hash": "abc123"})
+        mean, _, _ = jax.jit(net.apply)(params, scans, np.concatenate([goal, vel], 1))
+        v, w = command_from_action(mean, CFG.robot.v_max, CFG.robot.w_max)
+        out[name] = (params, d, np.asarray(mean), np.asarray(v), np.asarray(w))
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# runtime == Flax
+# ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", POLICIES)
+def test_runtime_matches_flax(exported, name):
+    _, d, mean, v, w = exported[name]
+    assert np.abs(mean).max() > 0.1  # non-trivial outputs
+    pol = Policy.load(d)
+    scans, goal, vel = _inputs()
+    np.testing.assert_allclose(pol.action_mean(scans, goal, vel), mean, atol=1e-5, rtol=0)
+    v2, w2 = pol.act(scans, goal, vel)
+    assert v2.shape == (B,) and w2.shape == (B,) and v2.dtype == np.float32
+    np.testing.assert_allclose(v2, v, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(w2, w, atol=1e-5, rtol=0)
+    # single (unbatched) inputs: floats, same values
+    for b in (0, B - 1):
+        vs, ws = pol.act(scans[b], goal[b], vel[b])
+        assert isinstance(vs, float) and isinstance(ws, float)
+        assert abs(vs - v[b]) < 1e-5 and abs(ws - w[b]) < 1e-5
+    # float64 / list inputs are accepted
+    vs, ws = pol.act(scans[0].astype(np.float64).tolist(), list(goal[0]), tuple(vel[0]))
+    assert abs(vs - v[0]) < 1e-5 and abs(ws - w[0]) < 1e-5
+
+
+def test_policy_json(exported):
+    _, d, *_ = exported["lstp"]
+    spec = json.loads((d / "policy.json").read_text())
+    assert spec["policy"] == "lstp"
+    assert spec["layers"] == {"encoder": "gru", "attention": True, "hidden": 256, "gru_layers": 2,
+                              "heads": 4, "state_features": 256, "mlp": [256, 128], "action_dim": 2}
+    assert spec["lidar"]["beam_count"] == 130 and spec["lidar"]["frames"] == 5
+    assert spec["lidar"]["fov"] == pytest.approx(math.pi) and spec["lidar"]["max_range"] == 4.0
+    assert spec["goal_clip"] == 4.0
+    assert spec["action"]["v_max"] == 1.0 and spec["action"]["w_max"] == pytest.approx(math.pi)
+    n = spec["normalisation"]
+    assert (n["max_range"], n["goal_distance"], n["v"]) == (4.0, 4.0, 1.0)
+    assert n["goal_heading"] == pytest.approx(math.pi) and n["w"] == pytest.approx(math.pi)
+    assert spec["step"] == 1234 and spec["config_hash"] == "abc123"
+    assert spec["param_count"] == 1_350_789
+    with np.load(d / "weights.npz") as z:
+        assert set(z.files) == set(spec["weights"]["shapes"])
+        assert z["gru_0/wi"].shape == (130, 768) and z["gru_0/wi"].dtype == np.float32
+    cnn = json.loads((exported["cnn"][1] / "policy.json").read_text())
+    assert cnn["layers"] == {"channels": [32, 32], "kernels": [5, 3], "strides": [2, 2],
+                             "dense": [256, 128], "action_dim": 2}
+    assert len(config_hash(CFG)) == 16 and config_hash(CFG) == config_hash(preset("single-30"))
+    assert config_hash(CFG) != config_hash(preset("multi-10"))
+
+
+def test_export_rejects_bad_input(exported, tmp_path):
+    params = exported["lstp"][0]
+    with pytest.raises(ValueError, match="lstp, gru, linear, cnn"):
+        export_policy("mlp", params, CFG, tmp_path)
+    with pytest.raises(ValueError, match="do not match policy 'gru'"):
+        export_policy("gru", params, CFG, tmp_path)  # lstp params have attention weights
+    small = CFG.override(lidar={"beam_count": 64})
+    with pytest.raises(ValueError, match="shapes do not match"):
+        export_policy("lstp", params, small, tmp_path)
+
+
+def test_act_validation(exported):
+    pol = Policy.load(exported["gru"][1])
+    scans, goal, vel = _inputs()
+    with pytest.raises(ValueError, match="frames must be"):
+        pol.act(scans[:, :4], goal, vel)
+    with pytest.raises(ValueError, match="goal and vel"):
+        pol.act(scans, goal[:3], vel)
+    bad = scans.copy()
+    bad[0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        pol.act(bad[0], goal[0], vel[0])
+
+
+def test_flops_and_bytes(exported):
+    f = {n: Policy.load(exported[n][1]).flops_per_decision() for n in POLICIES}
+    assert f["lstp"] > f["gru"] > f["linear"] > f["cnn"] > 0
+    assert 3e6 < f["lstp"] < 2e7
+    assert Policy.load(exported["lstp"][1]).weight_bytes() > 3e6
+
+
+def test_runtime_is_numpy_only(exported):
+    """export.runtime imports and runs with jax, flax, torch, ... made unimportable."""
+    d = exported["lstp"][1]
+    script = textwrap.dedent(f"""
+        import sys
+        BLOCK = ("jax", "jaxlib", "flax", "torch", "tensorflow", "optax", "orbax", "chex", "lstp_jax")
+        class Blocker:
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] in BLOCK:
+                    raise ImportError("blocked for this test: " + name)
+                return None
+        sys.meta_path.insert(0, Blocker())
+        for m in BLOCK:
+            sys.modules.pop(m, None)
+        import numpy as np
+        from export.runtime import Policy, Navigator, scan_to_frame
+        pol = Policy.load({str(d)!r})
+        v, w = pol.act(np.full((5, 130), 2.0, np.float32), np.array([1.0, 0.5]), np.array([0.2, 0.0]))
+        nav = Navigator(pol)
+        ranges = [1.5] * 360
+        v2, w2 = nav.step_scan(ranges, 0.0, np.pi / 180, 0.12, 3.5, (0, 0, 0), (1, 1), (0, 0))
+        bad = [m for m in sys.modules if m.split(".")[0] in BLOCK]
+        assert not bad, bad
+        print("OK", v, w, v2, w2)
+    """)
+    r = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("OK")
+
+
+# ------------------------------------------------------------------------------------------
+# platform scaling
+# ------------------------------------------------------------------------------------------
+def test_platform_scaling(exported):
+    d = exported["lstp"][1]
+    trained = Policy.load(d)
+    tb3 = Policy.load(d, v_limit=0.22, w_limit=2.84)
+    kv, kw = 0.22 / 1.0, 2.84 / math.pi
+    scans, goal, vel = _inputs(3)
+    vel_tb3 = vel * np.array([kv, kw], np.float32)  # what the slower platform measures
+    v, w = trained.act(scans, goal, vel)
+    v3, w3 = tb3.act(scans, goal, vel_tb3)
+    np.testing.assert_allclose(v3, v * kv, atol=1e-6)
+    np.testing.assert_allclose(w3, w * kw, atol=1e-5)
+    assert np.all((v3 >= 0) & (v3 <= 0.22)) and np.all(np.abs(w3) <= 2.84)
+    with pytest.raises(ValueError, match="limits"):
+        Policy.load(d, v_limit=0.0)
+
+
+# ------------------------------------------------------------------------------------------
+# LaserScan adapter
+# ------------------------------------------------------------------------------------------
+DEG = math.pi / 180
+SPACING = 180.0 / 129  # trained beam spacing, degrees
+
+
+def _lds01_wall(dist=1.0, range_max=3.5):
+    """360 readings at 1 deg from angle_min = 0 (0..359 deg, ccw): a wall ``dist`` m ahead
+    (perpendicular to the heading); no return (inf) where the wall is beyond range_max."""
+    deg = np.arange(360)
+    rel = np.where(deg > 180, deg - 360, deg)  # wrapped to (-180, 180]
+    with np.errstate(divide="ignore"):
+        r = dist / np.cos(rel * DEG)
+    r = np.where((np.cos(rel * DEG) > 1e-12) & (r <= range_max), r, np.inf)
+    return r.astype(np.float32), rel
+
+
+def test_scan_wall_hand_computed():
+    r, rel = _lds01_wall()
+    r[0] = np.nan  # straight ahead: NaN
+    r[10] = 0.0  # LDS-01 "no return"
+    r[30] = 0.5  # a close obstacle at 30 deg
+    r[350] = 0.05  # below range_min 0.12: invalid
+    frame = scan_to_frame(r, 0.0, DEG, 0.12, 3.5)
+    assert frame.shape == (130,) and frame.dtype == np.float32
+    # hand computation, beam by beam: readings at whole degrees within +-SPACING/2 of the beam
+    sec = lambda deg: 1.0 / math.cos(deg * DEG)  # noqa: E731
+    assert frame[0] == 4.0 and frame[129] == 4.0  # +-90 deg: parallel to the wall, no return
+    # beam 64 at -0.698 deg covers readings -1 and 0; 0 is NaN -> min is 1/cos(1 deg)
+    assert frame[64] == pytest.approx(sec(1), abs=1e-6)
+    assert frame[65] == pytest.approx(sec(1), abs=1e-6)  # +0.698 deg: readings 0 (NaN) and 1
+    assert frame[72] == pytest.approx(sec(11), abs=1e-6)  # 10.47 deg: readings 10 (0 -> invalid), 11
+    assert frame[71] == pytest.approx(sec(9), abs=1e-6)  # 9.07 deg: reading 9 only
+    assert frame[86] == pytest.approx(0.5, abs=1e-7)  # exactly 30 deg: reading 30
+    assert frame[85] == pytest.approx(sec(28), abs=1e-6)  # 28.6 deg: readings 28, 29
+    assert frame[87] == pytest.approx(sec(31), abs=1e-6)  # 31.4 deg: readings 31, 32
+    assert frame[57] == pytest.approx(sec(11), abs=1e-6)  # -10.47 deg: readings -11, -10 (350: < range_min)
+    # the wall leaves range_max (3.5 m) beyond acos(1/3.5) = 73.4 deg: those beams read max range
+    far = np.abs(-90 + np.arange(130) * SPACING) > 74.1
+    assert np.all(frame[far] == 4.0)
+    # every beam: min over the whole-degree readings of its interval, computed independently
+    theta = -90 + np.arange(130) * SPACING
+    clean, _ = _lds01_wall()
+    clean[[0, 10, 350]] = np.inf
+    clean[30] = 0.5
+    clean = np.where(np.isfinite(clean), clean, 4.0)
+    for i, t in enumerate(theta):
+        degs = [d for d in range(-180, 181) if abs(d - t) <= SPACING / 2 + 1e-9]
+        assert frame[i] == pytest.approx(min(clean[d % 360] for d in degs), abs=1e-6), i
+
+
+def test_scan_invalid_values_and_clip():
+    r = np.full(360, 10.0, np.float32)  # valid per the sensor (range_max 12) but beyond 4 m
+    r[:5] = [np.inf, -np.inf, np.nan, 0.0, -1.0]
+    frame = scan_to_frame(r, 0.0, DEG, 0.1, 12.0)
+    assert np.all(frame == 4.0)
+    r2 = np.full(360, 2.0)
+    r2[100:200] = np.nan  # behind the robot: ignored
+    np.testing.assert_array_equal(scan_to_frame(r2, 0.0, DEG, 0.1, 12.0), 2.0)
+
+
+def test_scan_missing_coverage():
+    r = np.ones(90, np.float32)  # -45..44 deg only
+    with pytest.raises(ValueError, match=r"does not cover.*-90\.0"):
+        scan_to_frame(r, -45 * DEG, DEG, 0.1, 10.0)
+    # exactly the front half (181 readings, -90..90 deg) covers it
+    frame = scan_to_frame(np.ones(181), -90 * DEG, DEG, 0.1, 10.0)
+    np.testing.assert_array_equal(frame, 1.0)
+    with pytest.raises(ValueError, match="invalid LaserScan"):
+        scan_to_frame(np.ones(10), 0.0, 0.0, 0.1, 10.0)
+
+
+def test_scan_clockwise_and_offset():
+    rng = np.random.default_rng(1)
+    r = rng.uniform(0.2, 3.0, 360).astype(np.float32)
+    ccw = scan_to_frame(r, 0.0, DEG, 0.1, 10.0)
+    # the same readings listed clockwise: reading k at -k deg
+    cw = scan_to_frame(np.concatenate([r[:1], r[1:][::-1]]), 0.0, -DEG, 0.1, 10.0)
+    np.testing.assert_array_equal(cw, ccw)
+    # a sensor mounted yawed by +90 deg: its reading at -90 deg looks straight ahead
+    off = scan_to_frame(np.roll(r, 90), 0.0, DEG, 0.1, 10.0, angle_offset=-90 * DEG)
+    np.testing.assert_allclose(off, ccw)
+
+
+def test_scan_sparse_nearest():
+    r = np.arange(90, dtype=np.float32) * 0.01 + 1.0  # 4 deg spacing: most intervals empty
+    frame = scan_to_frame(r, 0.0, 4 * DEG, 0.1, 10.0)
+    theta = -90 + np.arange(130) * SPACING
+    pos = np.mod(theta, 360) / 4  # in units of the reading spacing
+    lo, hi = np.floor(pos).astype(int), np.ceil(pos).astype(int)
+    pick = np.where(pos - lo < hi - pos, r[lo % 90], r[hi % 90])
+    tie = np.isclose(pos - lo, hi - pos)  # e.g. beam 0 at 270 deg, between 268 and 272
+    pick = np.where(tie, np.minimum(r[lo % 90], r[hi % 90]), pick)
+    assert tie[0] and tie[86]
+    np.testing.assert_allclose(frame, pick, atol=1e-7)
+
+
+# ------------------------------------------------------------------------------------------
+# Navigator
+# ------------------------------------------------------------------------------------------
+def test_goal_features_hand_computed():
+    f = goal_features((1.0, 2.0, math.pi / 2), (1.0, 5.0))
+    np.testing.assert_allclose(f, [3.0, 0.0], atol=1e-6)
+    f = goal_features((1.0, 2.0, math.pi / 2), (0.0, 2.0))  # goal at -x, robot faces +y: left
+    np.testing.assert_allclose(f, [1.0, math.pi / 2], atol=1e-6)
+    f = goal_features((1.0, 2.0, math.pi / 2), (2.0, 2.0))  # right
+    np.testing.assert_allclose(f, [1.0, -math.pi / 2], atol=1e-6)
+    f = goal_features((0.0, 0.0, 0.0), (-1.0, 0.0))  # straight behind: +pi, not -pi
+    assert f[1] == pytest.approx(math.pi)
+    f = goal_features((0.0, 0.0, 1.5 * math.pi), (1.0, 0.0))  # yaw 270 deg: faces -y, +x is left
+    np.testing.assert_allclose(f, [1.0, math.pi / 2], atol=1e-6)
+    f = goal_features((0.0, 0.0, -3.0), (3.0, 4.0))  # 5 m away: clipped; heading atan2(4,3)+3 wrapped
+    assert f[0] == 4.0 and f[1] == pytest.approx(math.atan2(4, 3) + 3.0 - 2 * math.pi, abs=1e-6)
+    assert goal_features((2.0, 2.0, 0.3), (2.0, 2.0))[0] == pytest.approx(1e-6)
+    assert goal_features((0, 0, 0), (10, 0), goal_clip=2.0)[0] == 2.0
+    np.testing.assert_allclose(wrap_angle([math.pi, -math.pi, 3 * math.pi, 0.1 - 2 * math.pi]),
+                               [math.pi, math.pi, math.pi, 0.1])
+
+
+def test_navigator_stack_and_step(exported):
+    pol = Policy.load(exported["lstp"][1])
+    nav = Navigator(pol)
+    frames = [np.full(130, float(k + 1), np.float32) for k in range(7)]
+    nav.push(frames[0])
+    np.testing.assert_array_equal(nav.stack, np.full((5, 130), 1.0))  # first scan fills the stack
+    pose, goal, vel = (0.5, -0.5, 0.25), (2.0, 1.0), (0.3, -0.2)
+    for k in range(1, 7):
+        v, w = nav.step(frames[k], pose, goal, vel)
+    expected_stack = np.stack(frames[2:7])  # oldest first
+    np.testing.assert_array_equal(nav.stack, expected_stack)
+    ref = pol.act(expected_stack, goal_features(pose, goal), vel)
+    assert (v, w) == ref
+    nav.reset()
+    nav.push(frames[3])
+    np.testing.assert_array_equal(nav.stack, np.full((5, 130), 4.0))
+    with pytest.raises(ValueError, match="130 beams"):
+        nav.push(np.ones(129))
+
+
+# ------------------------------------------------------------------------------------------
+# the CLI (with a stand-in for lstp_jax.checkpoint: its contract is load(path) -> LoadedPolicy)
+# ------------------------------------------------------------------------------------------
+def test_cli_with_fake_checkpoint(exported, tmp_path, monkeypatch, capsys):
+    from export.__main__ import main
+
+    params = exported["cnn"][0]
+    loaded = types.SimpleNamespace(policy="cnn", params=params, config=CFG,
+                                   meta={"step": 77, "config_hash": "feedbeef"})
+    seen = []
+    fake = types.ModuleType("lstp_jax.checkpoint")
+    fake.load = lambda p: seen.append(p) or loaded
+    monkeypatch.setitem(sys.modules, "lstp_jax.checkpoint", fake)
+    out = tmp_path / "pol"
+    assert main([str(tmp_path / "ckpt"), "--out", str(out)]) == 0
+    assert seen == [str(tmp_path / "ckpt")]
+    assert "exported cnn" in capsys.readouterr().out
+    spec = json.loads((out / "policy.json").read_text())
+    assert spec["step"] == 77 and spec["config_hash"] == "feedbeef" and spec["policy"] == "cnn"
+    scans, goal, vel = _inputs()
+    v, w = Policy.load(out).act(scans, goal, vel)
+    np.testing.assert_allclose(v, exported["cnn"][3], atol=1e-5)
+    np.testing.assert_allclose(w, exported["cnn"][4], atol=1e-5)
