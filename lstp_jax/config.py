@@ -242,14 +242,14 @@ class Config:
         nonneg(w.start_clearance, "world.start_clearance")
         nonneg(w.min_goal_distance, "world.min_goal_distance")
         need(isinstance(w.candidates, int) and w.candidates >= 8, "world.candidates", w.candidates, "an integer >= 8")
-        need(isinstance(w.pool_size, int) and 2 * w.num_agents <= w.pool_size <= w.candidates,
-             "world.pool_size", w.pool_size, f"an integer in [2*num_agents, candidates] = "
-             f"[{2 * w.num_agents}, {w.candidates}]")
         # packing bound: disks of diameter start_separation must fit in the arena
         cap = int((w.arena[0] / w.start_separation + 1) * (w.arena[1] / w.start_separation + 1))
         need(w.num_agents <= cap // 2, "world.num_agents", w.num_agents,
              f"at most {cap // 2} agents in a {w.arena[0]} x {w.arena[1]} m arena with "
              f"start_separation {w.start_separation} m")
+        need(isinstance(w.pool_size, int) and 2 * w.num_agents <= w.pool_size <= w.candidates,
+             "world.pool_size", w.pool_size, f"an integer in [2*num_agents, candidates] = "
+             f"[{2 * w.num_agents}, {w.candidates}]")
         need(w.min_goal_distance < math.hypot(*w.arena), "world.min_goal_distance", w.min_goal_distance,
              f"less than the arena diagonal {math.hypot(*w.arena):.2f} m")
         need(rw.obstacle_reward in ("hs", "conventional"), "reward.obstacle_reward", rw.obstacle_reward,

@@ -1,0 +1,6 @@
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# a persistent compilation cache makes repeated test runs much faster
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "lstp_jax_jit"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")

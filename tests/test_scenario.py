@@ -1,0 +1,105 @@
+"""Scene sampling constraints (checked against a numpy reference) and JSON files."""
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lstp_jax.config import preset
+from lstp_jax.scenario import (ScenarioError, load_scene, sample_scene, sample_scene_checked,
+                               save_scene, scene_to_dict)
+
+
+def np_sdf(p, shape_half, radius, c, yaw):
+    """Independent numpy distance to a footprint (rounded rectangle)."""
+    d = p - c
+    q = np.array([np.cos(yaw) * d[0] + np.sin(yaw) * d[1], -np.sin(yaw) * d[0] + np.cos(yaw) * d[1]])
+    q = np.abs(q) - shape_half
+    return np.linalg.norm(np.maximum(q, 0)) + min(max(q[0], q[1]), 0) - radius
+
+
+@pytest.mark.parametrize("name", ["single-30", "multi-10"])
+def test_sampled_scenes_honour_spec(name):
+    cfg = preset(name)
+    scenes = jax.jit(jax.vmap(lambda k: sample_scene(k, cfg)))(jax.random.split(jax.random.PRNGKey(0), 16))
+    scenes = jax.tree.map(np.asarray, scenes)
+    w = cfg.world
+    assert scenes.ok.all()
+    for s in range(16):
+        o = jax.tree.map(lambda a: a[s], scenes.obstacles)
+        assert o.valid.sum() == w.num_obstacles
+        assert ((o.yaw >= 0) & (o.yaw < np.pi)).all()
+        assert (np.abs(o.pos) <= np.array(w.arena) / 2).all()
+        pts = np.concatenate([scenes.start_pos[s], scenes.goal[s]])
+        for p in pts:
+            dmin = min(np_sdf(p, o.half[m], o.radius[m], o.pos[m], o.yaw[m]) for m in range(len(o.yaw)) if o.valid[m])
+            assert dmin >= w.start_clearance - 1e-4
+            assert (np.abs(p) <= np.array(w.arena) / 2).all()
+        for arr in (scenes.start_pos[s], scenes.goal[s]):
+            dd = np.linalg.norm(arr[:, None] - arr[None], axis=-1) + np.eye(len(arr)) * 99
+            assert dd.min() >= w.start_separation - 1e-5
+        assert (np.linalg.norm(scenes.start_pos[s] - scenes.goal[s], axis=-1) >= w.min_goal_distance - 1e-5).all()
+
+
+def test_shapes_are_uniform():
+    cfg = preset("single-30")
+    scenes = jax.jit(jax.vmap(lambda k: sample_scene(k, cfg)))(jax.random.split(jax.random.PRNGKey(1), 64))
+    counts = np.bincount(np.asarray(scenes.obstacles.shape).ravel(), minlength=4)
+    assert counts.sum() == 64 * 30
+    assert (np.abs(counts / counts.sum() - 0.25) < 0.04).all()
+
+
+def test_impossible_scene_is_reported():
+    cfg = preset("single-5").override(world={"arena": (3.0, 3.0), "num_agents": 2, "min_goal_distance": 3.9,
+                                             "pool_size": 64, "candidates": 64})
+    assert not bool(sample_scene(jax.random.PRNGKey(0), cfg).ok)
+    with pytest.raises(ScenarioError, match="could not place"):
+        sample_scene_checked(jax.random.PRNGKey(0), cfg)
+
+
+def test_json_round_trip(tmp_path):
+    cfg = preset("multi-10")
+    scene = sample_scene_checked(jax.random.PRNGKey(3), cfg)
+    path = save_scene(scene, tmp_path / "s.json", cfg)
+    back = load_scene(path, cfg)
+    np.testing.assert_allclose(back.start_pos, scene.start_pos, atol=1e-6)
+    np.testing.assert_allclose(back.goal, scene.goal, atol=1e-6)
+    np.testing.assert_array_equal(back.obstacles.shape, scene.obstacles.shape)
+    np.testing.assert_allclose(back.obstacles.half, scene.obstacles.half)
+    assert scene_to_dict(back, cfg) == json.loads(path.read_text())
+
+
+GOOD = {"arena": [8, 8], "obstacles": [{"shape": "cube", "x": 2.0, "y": 0.0, "yaw": 0.3}],
+        "agents": [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [3.5, 2.0], "name": "extra fields are fine"}]}
+
+
+@pytest.mark.parametrize("mutate,msg", [
+    (lambda d: d.pop("agents"), "missing key 'agents'"),
+    (lambda d: d["obstacles"][0].pop("x"), r"obstacles\[0\]: missing key 'x'"),
+    (lambda d: d["obstacles"][0].update(shape="pyramid"), r"obstacles\[0\]: unknown shape 'pyramid'"),
+    (lambda d: d["agents"][0].update(x=2.0), r"agents\[0\] starts inside an obstacle"),
+    (lambda d: d["agents"][0].update(goal=[1.0]), r"agents\[0\]: 'goal' must be"),
+    (lambda d: d["agents"][0].update(y="zero"), r"agents\[0\]: 'y' must be a finite number"),
+])
+def test_malformed_files_name_file_and_entry(tmp_path, mutate, msg):
+    cfg = preset("single-5")
+    d = json.loads(json.dumps(GOOD))
+    mutate(d)
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(ScenarioError, match=msg) as e:
+        load_scene(p, cfg)
+    assert "bad.json" in str(e.value)
+
+
+def test_missing_and_invalid_json(tmp_path):
+    cfg = preset("single-5")
+    with pytest.raises(ScenarioError, match="does not exist"):
+        load_scene(tmp_path / "nope.json", cfg)
+    p = tmp_path / "broken.json"
+    p.write_text("{not json")
+    with pytest.raises(ScenarioError, match="not valid JSON"):
+        load_scene(p, cfg)
+    p.write_text(json.dumps(GOOD))
+    assert load_scene(p, cfg).start_pos.shape == (1, 2)
