@@ -1,0 +1,154 @@
+"""Batch-1 decision rate of the deployment runtime (numpy) and of the jitted JAX policy, one thread.
+
+    python benchmarks/runtime_hz.py [--seconds 1.0] [--policies lstp,gru,linear,cnn] [--json OUT]
+
+For every policy type: random (initialised) parameters are exported with ``export_policy`` and
+loaded with ``export.runtime.Policy``; one decision is ``act(frames (5,130), goal (2,), vel (2,))
+-> (v, w)`` as floats. The JAX column times ``jax.jit(apply + command_from_action)`` on batch-1
+numpy inputs including the host round trip (what a robot loop would pay). Rates are the median
+over 5 rounds. Threads: OMP/OpenBLAS/MKL set to 1 before numpy is imported and XLA's CPU client
+restricted to one intra-op thread.
+
+FLOPs per decision are counted by ``Policy.flops_per_decision`` (2 per multiply-add of the
+runtime's matrix products, 1 per elementwise op). The Raspberry Pi 3 estimate assumes an
+effective 1-2 GFLOP/s for float32 numpy on its Cortex-A53 cores (OpenBLAS GEMV/GEMM on small
+matrices, NEON, one core; the A53's theoretical peak is ~9.6 GFLOP/s per core at 1.2 GHz, but
+batch-1 products are matrix-vector and bound by memory: the Pi 3 has a 512 KB L2, so LSTP-Net's
+~4 MB of weights stream from LPDDR2 every decision, which at ~2 GB/s gives a second ceiling,
+``weight bytes / 2 GB/s``). The implied rate is the lower of the FLOP and bandwidth estimates.
+"""
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "VECLIB_MAXIMUM_THREADS",
+           "NUMEXPR_NUM_THREADS"):
+    os.environ[_v] = "1"
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                           " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+PI3_GFLOPS = (1.0, 2.0)  # effective float32 numpy GFLOP/s on a Raspberry Pi 3 (assumption)
+PI3_BANDWIDTH = 2.0e9  # bytes/s, effective LPDDR2 streaming bandwidth (assumption)
+
+
+def _rate(fn, seconds: float, rounds: int = 5) -> float:
+    for _ in range(20):
+        fn()
+    t0 = time.perf_counter()
+    n = 0
+    while time.perf_counter() - t0 < 0.05:
+        fn()
+        n += 1
+    per_round = max(10, int(n * seconds / rounds / 0.05))
+    rates = []
+    for _ in range(rounds):
+        t = time.perf_counter()
+        for _ in range(per_round):
+            fn()
+        rates.append(per_round / (time.perf_counter() - t))
+    return statistics.median(rates)
+
+
+def run(policies: list[str], seconds: float) -> list[dict]:
+    import jax
+    import jax.numpy as jnp
+
+    from export import export_policy
+    from export.runtime import Policy
+    from lstp_jax.config import preset
+    from lstp_jax.networks import command_from_action, init_params, make_network, param_count
+
+    cfg = preset("single-30")
+    rng = np.random.default_rng(0)
+    frames = rng.uniform(0.3, 4.0, (5, 130)).astype(np.float32)
+    goal = np.array([2.5, 0.4], np.float32)
+    vel = np.array([0.4, -0.3], np.float32)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in policies:
+            net = make_network(name)
+            params = init_params(net, jax.random.key(0))
+            pol = Policy.load(export_policy(name, params, cfg, Path(tmp) / name))
+            hz_np = _rate(lambda: pol.act(frames, goal, vel), seconds)
+
+            vmax, wmax = cfg.robot.v_max, cfg.robot.w_max
+
+            @jax.jit
+            def decide(p, s, st):
+                mean, _, _ = net.apply(p, s, st)
+                v, w = command_from_action(mean[0], vmax, wmax)
+                return jnp.stack([v, w])
+
+            state = np.concatenate([goal, vel])[None]
+
+            def jax_act():
+                v, w = np.asarray(decide(params, frames[None], state))
+                return float(v), float(w)
+
+            jax_act()
+            hz_jax = _rate(jax_act, seconds)
+            # the two agree (sanity)
+            vj, wj = jax_act()
+            vn, wn = pol.act(frames, goal, vel)
+            assert abs(vj - vn) < 1e-5 and abs(wj - wn) < 1e-5, (name, vj, vn, wj, wn)
+            flops = pol.flops_per_decision()
+            wbytes = pol.weight_bytes()
+            pi = {f"{g:g}": min(g * 1e9 / flops, PI3_BANDWIDTH / wbytes) for g in PI3_GFLOPS}
+            rows.append({"policy": name, "params": param_count(params), "numpy_hz": hz_np,
+                         "jax_jit_hz": hz_jax, "flops_per_decision": flops, "weight_bytes": wbytes,
+                         "pi3_hz": pi})
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    g = [f"{x:g}" for x in PI3_GFLOPS]
+    out = ["| policy | params | numpy Hz | JAX jit Hz | MFLOP/decision | weights MB | "
+           f"Pi 3 Hz (est., {g[0]}-{g[1]} GFLOP/s) |",
+           "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        out.append(f"| {r['policy']} | {r['params']:,} | {r['numpy_hz']:,.0f} | {r['jax_jit_hz']:,.0f} | "
+                   f"{r['flops_per_decision'] / 1e6:.2f} | {r['weight_bytes'] / 1e6:.2f} | "
+                   f"{r['pi3_hz'][g[0]]:,.0f}-{r['pi3_hz'][g[1]]:,.0f} |")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--policies", default="lstp,gru,linear,cnn")
+    ap.add_argument("--seconds", type=float, default=1.0, help="timing per policy and backend")
+    ap.add_argument("--json", type=Path, default=None, help="write the results as JSON here")
+    args = ap.parse_args(argv)
+    import jax
+
+    rows = run([p.strip() for p in args.policies.split(",") if p.strip()], args.seconds)
+    print(table(rows))
+    print(f"\nbatch 1, one thread; {platform.processor() or platform.machine()}, numpy {np.__version__}, "
+          f"jax {jax.__version__}; Pi 3 estimate = min(GFLOP/s / FLOPs, "
+          f"{PI3_BANDWIDTH / 1e9:g} GB/s / weight bytes)")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({
+            "benchmark": "runtime_hz", "batch": 1, "threads": 1, "numpy": np.__version__,
+            "jax": jax.__version__, "machine": platform.machine(), "cpu_count": os.cpu_count(),
+            "pi3_assumption": {"gflops": list(PI3_GFLOPS), "bandwidth_bytes_per_s": PI3_BANDWIDTH},
+            "rows": rows}, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
