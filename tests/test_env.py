@@ -1,0 +1,195 @@
+"""NavEnv: API, determinism, batching, robustness, evaluation mode and local replay."""
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lstp_jax import dynamics
+from lstp_jax.config import preset
+from lstp_jax.env import NavEnv
+from lstp_jax.scenario import scene_from_dict
+
+FORWARD = dynamics.action_from_command(jnp.array([[1.0, 0.0]]), 1.0, np.pi)  # full speed ahead
+
+
+def wall_scene(cfg, agents):
+    """A cube 1 m wide centred at x = 2 in front of agent 0; other agents wherever given."""
+    return scene_from_dict({"arena": [8, 8], "obstacles": [{"shape": "cube", "x": 2.0, "y": 0.0, "yaw": 0.0}],
+                            "agents": agents}, cfg)
+
+
+@pytest.fixture(scope="module")
+def multi():
+    env = NavEnv(preset("multi-10").override(episode={"max_steps": 200}))
+    return env, jax.jit(env.reset), jax.jit(env.step)
+
+
+def test_api_shapes(multi):
+    env, reset, step = multi
+    state, obs = reset(jax.random.PRNGKey(0))
+    assert obs.scans.shape == (10, 5, 130) and obs.goal.shape == (10, 2) and obs.vel.shape == (10, 2)
+    assert float(obs.scans.min()) >= 0 and float(obs.scans.max()) <= 4.0
+    # fresh frame stack: the first scan repeated
+    np.testing.assert_array_equal(obs.scans[:, 0], obs.scans[:, 4])
+    state, obs2, r, done, info = step(jax.random.PRNGKey(1), state, jnp.zeros((10, 2)))
+    np.testing.assert_array_equal(obs2.scans[:, :4], obs.scans[:, 1:])  # oldest first, shifted
+    assert r.shape == (10,) and done.shape == (10,)
+    for k in ("arrived", "collided", "truncated", "terminated", "clearance", "active"):
+        assert info[k].shape == (10,)
+    g = np.asarray(obs2.goal)
+    assert (g[:, 0] > 0).all() and (g[:, 0] <= 4).all() and (np.abs(g[:, 1]) <= np.pi).all()
+
+
+def test_goal_features_hand_computed():
+    cfg = preset("single-5").without_noise()
+    env = NavEnv(cfg, scene_from_dict({"obstacles": [], "agents": [{"x": 1.0, "y": 1.0, "yaw": np.pi / 2, "goal": [0.0, 1.0]}]}, cfg))
+    _, obs = env.reset(jax.random.PRNGKey(0))
+    np.testing.assert_allclose(obs.goal[0], [1.0, np.pi / 2], atol=1e-6)  # goal on the left
+    np.testing.assert_allclose(obs.scans, 4.0)  # empty world reads max range exactly
+
+
+def test_determinism(multi):
+    env, reset, step = multi
+
+    def run(seed):
+        key = jax.random.PRNGKey(seed)
+        state, _ = reset(key)
+        for i in range(20):
+            a = jax.random.normal(jax.random.fold_in(key, i), (10, 2))
+            state, obs, r, d, _ = step(jax.random.fold_in(key, 100 + i), state, a)
+        return np.asarray(state.pos), np.asarray(obs.scans)
+
+    p1, s1 = run(7)
+    p2, s2 = run(7)
+    p3, _ = run(8)
+    np.testing.assert_array_equal(p1, p2)
+    np.testing.assert_array_equal(s1, s2)
+    assert not np.allclose(p1, p3)
+
+
+@pytest.mark.parametrize("name,steps", [("single-30", 1250), ("multi-10", 300)])
+def test_no_nan_over_random_steps_vmapped(name, steps):
+    """8 environments x 1250 steps (10,000 env steps) of single-30 and 8 x 300 of multi-10, with
+    short episodes so that re-draws and replays happen too."""
+    env = NavEnv(preset(name).override(episode={"max_steps": 120}))
+    a = env.num_agents
+    state, _ = env.batch_reset(jax.random.PRNGKey(0), 8)
+
+    @jax.jit
+    def run(state, key):
+        def body(s, k):
+            ka, ks = jax.random.split(k)
+            s, obs, r, d, info = env.batch_step(ks, s, 2.0 * jax.random.normal(ka, (8, a, 2)))
+            bad = (~jnp.isfinite(obs.scans).all() | ~jnp.isfinite(obs.goal).all() | ~jnp.isfinite(obs.vel).all()
+                   | ~jnp.isfinite(r).all() | ~jnp.isfinite(s.pos).all())
+            return s, (bad, info["collided"].sum(), info["restored"].sum(), info["respawned"].sum(),
+                       jnp.any(s.t == 0))
+        return jax.lax.scan(body, state, jax.random.split(key, steps))
+
+    state, (bad, coll, rest, resp, redrawn) = run(state, jax.random.PRNGKey(1))
+    assert not bool(bad.any())
+    assert int(coll.sum()) > 0 and int(rest.sum()) > 0 and int(resp.sum()) > 0
+    assert int(redrawn.sum()) == steps // 120  # the scene was re-drawn at every max_steps
+    assert bool(jnp.all(state.t < 120))
+
+
+def test_replay_restores_state_from_n_steps_earlier():
+    cfg = preset("single-5").without_noise().override(replay={"buffer_len": 20})
+    agents = [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [0.0, 3.5]},
+              {"x": -2.0, "y": -3.0, "yaw": 0.0, "goal": [-2.0, 3.0]}]
+    cfg = cfg.override(world={"num_agents": 2})
+    env = NavEnv(cfg, wall_scene(cfg, agents))
+    step = jax.jit(env.step)
+    state, _ = env.reset(jax.random.PRNGKey(0))
+    act = jnp.concatenate([FORWARD, FORWARD])
+    history = [state]
+    for i in range(200):
+        prev = state
+        state, obs, r, done, info = step(jax.random.PRNGKey(i), state, act)
+        if bool(info["collided"][0]):
+            break
+        history.append(state)
+    else:
+        pytest.fail("agent 0 never reached the wall")
+    assert bool(info["restored"][0]) and not bool(info["respawned"][0])
+    assert float(r[0]) == pytest.approx(-2.0 + 3.5 * float(prev.dist[0] - np.linalg.norm(prev.goal[0] - history[-1].pos[0])), abs=0.05)
+    target = history[-20]  # the state N = 20 steps before the colliding step
+    np.testing.assert_allclose(state.pos[0], target.pos[0], atol=1e-6)
+    np.testing.assert_allclose(state.yaw[0], target.yaw[0], atol=1e-6)
+    np.testing.assert_allclose(state.vel[0], target.vel[0], atol=1e-6)
+    np.testing.assert_allclose(state.frames[0], target.frames[0], atol=1e-6)
+    # the other agent is untouched by agent 0's restore: it moved exactly as free motion predicts
+    assert not bool(info["restored"][1])
+    wheels, vel, lat = dynamics.drive(jax.random.PRNGKey(0), prev.wheels[1:], jnp.array([[1.0, 0.0]]), cfg.robot, cfg.dynamics)
+    p, y = dynamics.arc_pose(prev.pos[1:], prev.yaw[1:], vel, lat, cfg.robot.dt)
+    np.testing.assert_allclose(state.pos[1], p[0], atol=1e-6)
+    np.testing.assert_allclose(state.vel[1], vel[0], atol=1e-6)
+    # the robot never penetrated the cube (motion is cut at contact)
+    assert float(info["clearance"][0]) >= -1e-4
+
+
+def test_respawn_after_k_collisions():
+    cfg = preset("single-5").without_noise().override(replay={"buffer_len": 10, "max_collisions": 3})
+    env = NavEnv(cfg, wall_scene(cfg, [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [0.0, 3.5]}]))
+    step = jax.jit(env.step)
+    state, _ = env.reset(jax.random.PRNGKey(0))
+    events = []
+    for i in range(600):
+        state, obs, r, done, info = step(jax.random.PRNGKey(i), state, FORWARD)
+        if bool(info["collided"][0]):
+            events.append((bool(info["restored"][0]), bool(info["respawned"][0]), int(state.collisions[0])))
+        if events and events[-1][1]:
+            break
+    assert events[:3] == [(True, False, 1), (True, False, 2), (True, False, 3)]
+    assert events[3] == (False, True, 0)  # the 4th collision (> K = 3) re-spawns
+    assert not np.allclose(state.pos[0], [1.32, 0.0], atol=0.05)
+    np.testing.assert_array_equal(obs.scans[0, 0], obs.scans[0, -1])  # fresh frame stack
+    assert float(np.linalg.norm(state.goal[0] - state.pos[0])) >= 3.0 - 1e-5
+
+
+def test_new_goal_on_arrival():
+    cfg = preset("single-5").without_noise().override(reward={"arrival_radius": 0.3})
+    env = NavEnv(cfg, scene_from_dict({"obstacles": [], "agents": [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [1.0, 0.0]}]}, cfg))
+    step = jax.jit(env.step)
+    state, _ = env.reset(jax.random.PRNGKey(0))
+    for i in range(200):
+        state, obs, r, done, info = step(jax.random.PRNGKey(i), state, FORWARD)
+        if bool(info["arrived"][0]):
+            break
+    assert bool(info["arrived"][0]) and bool(done[0]) and bool(info["terminated"][0])
+    assert float(r[0]) == 2.0
+    assert not np.allclose(state.goal[0], [1.0, 0.0])
+    assert float(np.linalg.norm(state.goal[0] - state.pos[0])) >= 3.0 - 1e-5
+
+
+def test_eval_mode_freezes_finished_agents():
+    cfg = preset("single-5").without_noise().override(world={"num_agents": 2}).eval_mode()
+    agents = [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [0.0, 3.5]},
+              {"x": -2.0, "y": 2.0, "yaw": 0.0, "goal": [-2.0, -2.0]}]
+    env = NavEnv(cfg, wall_scene(cfg, agents))
+    step = jax.jit(env.step)
+    state, _ = env.reset(jax.random.PRNGKey(0))
+    act = jnp.concatenate([FORWARD, FORWARD])
+    hit_at = None
+    for i in range(150):
+        state, obs, r, done, info = step(jax.random.PRNGKey(i), state, act)
+        if hit_at is None and bool(info["collided"][0]):
+            hit_at, frozen = i, np.asarray(state.pos[0])
+    assert hit_at is not None
+    assert not bool(state.active[0]) and bool(state.active[1])
+    np.testing.assert_allclose(state.pos[0], frozen)  # stays where it collided, a static disk
+    assert int(state.collisions[0]) == 1
+
+
+def test_truncation_redraws_scene():
+    env = NavEnv(preset("single-5").override(episode={"max_steps": 5}))
+    state, _ = env.reset(jax.random.PRNGKey(0))
+    step = jax.jit(env.step)
+    obs0 = np.asarray(state.scene.obstacles.pos)
+    for i in range(5):
+        state, obs, r, done, info = step(jax.random.PRNGKey(i), state, jnp.zeros((1, 2)))
+    assert bool(info["truncated"][0]) and not bool(info["terminated"][0]) and bool(done[0])
+    assert int(state.t) == 0
+    assert not np.allclose(np.asarray(state.scene.obstacles.pos), obs0)
