@@ -104,7 +104,7 @@ class Policy:
         self._vel_in = np.array([self.v_max / self.v_limit, self.w_max / self.w_limit], np.float32)
         w = {k: np.asarray(v, np.float32) for k, v in weights.items()}
         norm = spec["normalisation"]
-        self._scan_scale = np.float32(1.0 / float(norm["max_range"]))
+        self._scan_scale = 1.0 / float(norm["max_range"])
         self._state_scale = np.array([1.0 / float(norm["goal_distance"]), 1.0 / float(norm["goal_heading"]),
                                       1.0 / float(norm["v"]), 1.0 / float(norm["w"])], np.float64)
         if self.policy in ("lstp", "gru", "linear"):
@@ -139,7 +139,7 @@ class Policy:
         f32 = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
         self._encoder = layers["encoder"]
         self._attention = bool(layers["attention"])
-        s = float(self._scan_scale)
+        s = self._scan_scale
         if self._encoder == "gru":
             # Per layer: wi_ext (D+1, 3H) = [W_i; b_i] (the input carries a trailing 1) and
             # wh_ext (H+1, 3H) = [W_h; (0, 0, b_hn)] (the state carries a trailing 1); the r and
@@ -180,7 +180,6 @@ class Policy:
             self._bq = f32(qb.reshape(nh * dh) * sc)
             self._wk_t = f32(np.transpose(kk, (1, 2, 0)))  # (h, d, H)
             self._wv = f32(np.transpose(vk, (1, 0, 2)))  # (h, H, d)
-            self._bv = vb  # folded below
             # out kernel times the actor's first layer (the part that reads C)
             wo = ok.reshape(nh * dh, -1)
             self._wo_a = f32(wo @ a1_c)  # (h*d, 256)
@@ -206,7 +205,7 @@ class Policy:
         for i, (k, st) in enumerate(zip(layers["kernels"], layers["strides"])):
             kern, b = g(w, f"conv_{i}/kernel"), g(w, f"conv_{i}/bias")  # (k, C_in, C_out)
             if i == 0:
-                kern = kern * float(self._scan_scale)
+                kern = kern * self._scan_scale
             L_out = (L - k) // st + 1
             idx = (np.arange(L_out) * st)[:, None] + np.arange(k)[None, :]  # (L_out, k)
             self._convs.append((idx, f32(kern.reshape(-1, kern.shape[-1])), f32(b)))

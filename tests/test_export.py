@@ -31,6 +31,19 @@ def _inputs(seed=0, b=B):
     return scans, goal, vel
 
 
+def _random_params(net, seed):
+    """Random parameters of ``net``'s shapes (numpy; much cheaper than eager Flax init on a
+    loaded 2-core machine, and O(1) outputs instead of the tiny-initialised action head)."""
+    shapes = jax.eval_shape(lambda: init_params(net, jax.random.key(0)))
+    rng = np.random.default_rng(seed)
+
+    def fill(x):
+        fan_in = int(np.prod(x.shape[:-1])) if len(x.shape) >= 2 else 10
+        return (rng.standard_normal(x.shape) / math.sqrt(fan_in)).astype(np.float32)
+
+    return jax.tree_util.tree_map(fill, shapes)
+
+
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     """Per policy: (params, export dir, Flax mean / v / w on _inputs())."""
@@ -38,12 +51,7 @@ def exported(tmp_path_factory):
     out = {}
     for i, name in enumerate(POLICIES):
         net = make_network(name)
-        params = init_params(net, jax.random.key(i))
-        # perturb so that the (tiny-initialised) action head gives O(1) outputs
-        leaves, tree = jax.tree_util.tree_flatten(params)
-        keys = jax.random.split(jax.random.key(100 + i), len(leaves))
-        leaves = [x + 0.05 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)]
-        params = jax.tree_util.tree_unflatten(tree, leaves)
+        params = _random_params(net, i)
         d = export_policy(name, params, CFG, tmp_path_factory.mktemp(name),
                           {"step": 1234, "config_hash": "abc123"})
         mean, _, _ = jax.jit(net.apply)(params, scans, np.concatenate([goal, vel], 1))
