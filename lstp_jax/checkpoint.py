@@ -1,0 +1,153 @@
+"""Orbax checkpoints with their config and metadata beside them; atomic writes; clear errors.
+
+A run folder looks like::
+
+    RUN/
+      config.json            the training command's full config (TrainConfig + env + ppo)
+      command.txt            the exact command line
+      metrics.csv            one row per PPO update
+      tb/                    TensorBoard event files
+      checkpoints/
+        step_000000123/      one complete checkpoint (update 123)
+          params/            orbax: the policy parameters (a dict of arrays)
+          runner/            orbax: the whole runner (optimiser, environments, RNG) for --resume
+          meta.json          step, stage, policy, network kwargs, env config, hash, ...
+
+A checkpoint is first written under ``checkpoints/.tmp-...`` and renamed into place only once
+complete, so a kill during a save never leaves a checkpoint that loads half.
+``load(path)`` accepts a run folder (its newest checkpoint) or one checkpoint folder.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from .config import Config
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that is missing, incomplete or does not load."""
+
+
+@dataclass
+class LoadedPolicy:
+    policy: str  # lstp | gru | linear | cnn
+    params: Any  # Flax params for make_network(policy, **net_kwargs)
+    config: Config  # the environment config of the stage it was trained on
+    meta: dict
+    net_kwargs: dict
+    path: Path
+
+    def network(self):
+        from .networks import make_network
+        return make_network(self.policy, **self.net_kwargs)
+
+
+def config_hash(d: dict) -> str:
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _checkpointer():
+    import orbax.checkpoint as ocp
+    return ocp.StandardCheckpointer()
+
+
+def save(run_dir: str | Path, update: int, params: Any, runner: Any, meta: dict, keep: int = 3) -> Path:
+    """Write checkpoint ``update`` atomically and keep the newest ``keep`` checkpoints."""
+    root = Path(run_dir).absolute() / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"step_{update:09d}"
+    tmp = root / f".tmp-step_{update:09d}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    ck = _checkpointer()
+    ck.save(tmp / "params", jax.device_get(params))
+    if runner is not None:
+        ck.save(tmp / "runner", jax.device_get(runner))
+    ck.wait_until_finished()
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True, default=_json_default))
+    if final.exists():
+        shutil.rmtree(final)
+    os.rename(tmp, final)  # atomic on one file system
+    done = sorted(p for p in root.iterdir() if p.name.startswith("step_"))
+    for old in done[:-keep] if keep else []:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def latest(path: str | Path) -> Path:
+    """The newest complete checkpoint folder of a run folder (or ``path`` itself)."""
+    p = Path(path)
+    if not p.exists():
+        raise CheckpointError(f"checkpoint path {str(p)!r} does not exist")
+    if (p / "meta.json").is_file():
+        return p
+    root = p / "checkpoints" if (p / "checkpoints").is_dir() else p
+    cands = sorted(c for c in root.iterdir() if c.is_dir() and c.name.startswith("step_")) if root.is_dir() else []
+    cands = [c for c in cands if (c / "meta.json").is_file()]
+    if not cands:
+        raise CheckpointError(f"no complete checkpoint under {str(p)!r} (expected a run folder with "
+                              f"checkpoints/step_*/meta.json or a checkpoint folder)")
+    return cands[-1]
+
+
+def read_meta(ckpt: Path) -> dict:
+    try:
+        return json.loads((ckpt / "meta.json").read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: meta.json unreadable ({e})") from None
+
+
+def load(path: str | Path) -> LoadedPolicy:
+    """Load the policy of a run folder's newest checkpoint or of one checkpoint folder."""
+    ckpt = latest(path)
+    meta = read_meta(ckpt)
+    for k in ("policy", "env_config", "net_kwargs"):
+        if k not in meta:
+            raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: meta.json lacks {k!r}")
+    if not (ckpt / "params").is_dir():
+        raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: no params/ folder")
+    try:
+        params = _checkpointer().restore(ckpt.absolute() / "params")
+    except Exception as e:  # orbax raises several types for damaged files
+        raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: params do not load ({type(e).__name__}: {e})") from None
+    try:
+        config = Config.from_dict(meta["env_config"])
+    except (ValueError, TypeError) as e:
+        raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: bad env_config ({e})") from None
+    params = jax.tree.map(np.asarray, params)
+    return LoadedPolicy(policy=meta["policy"], params=params, config=config, meta=meta,
+                        net_kwargs=dict(meta["net_kwargs"]), path=ckpt)
+
+
+def restore_runner(ckpt: Path, target: Any) -> Any:
+    """Restore the full runner of a checkpoint into the structure of ``target``."""
+    if not (ckpt / "runner").is_dir():
+        raise CheckpointError(f"checkpoint {str(ckpt)!r} has no runner/ state to resume from")
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), target)
+    try:
+        return _checkpointer().restore(ckpt.absolute() / "runner", abstract)
+    except Exception as e:
+        raise CheckpointError(f"checkpoint {str(ckpt)!r}: runner state does not load into this "
+                              f"configuration ({type(e).__name__}: {e})") from None

@@ -1,0 +1,309 @@
+"""PPO (SPEC §8) in the PureJaxRL manner: one jitted update = rollout + GAE + epochs x minibatches.
+
+``make_train(env, policy, ppo, num_envs)`` returns a ``Trainer`` with
+
+* ``init(key, params=None)`` -> ``RunnerState`` (network, optimiser, vectorised environments);
+* ``update_chunk(runner, num_updates)`` -> ``(runner, metrics)``: ``num_updates`` PPO updates in
+  one compiled ``lax.scan``; ``metrics`` is a dict of (num_updates,) arrays (small: reduced inside
+  the jitted function, never the per-step data).
+
+All agents of all environments share one policy and each agent's transitions are its own
+trajectory. ``done = terminated | truncated``; a truncated (time-limit) transition is
+bootstrapped with the value of its final observation, not treated as terminal. The environment
+batch can be sharded over devices (``shard_runner``); ``jit`` then runs data parallel and the
+loss means (hence gradients) are averaged over the whole sharded batch.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from .env import EnvState, NavEnv
+from .types import Observation
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters; defaults from SPEC §8 (the original code's)."""
+
+    lr: float = 5e-4
+    adam_eps: float = 1e-5
+    max_grad_norm: float = 1.0
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2
+    vf_clip: float = 0.2
+    ent_coef: float = 0.01
+    vf_coef: float = 1.0
+    epochs: int = 3
+    minibatches: int = 8
+    rollout_len: int = 256
+    norm_adv: bool = True  # advantage normalisation per minibatch
+    anneal_lr: bool = False
+    total_updates_for_anneal: int = 1000  # set by the trainer when anneal_lr is on
+
+    def validate(self) -> "PPOConfig":
+        def need(ok, name, v, allowed):
+            if not ok:
+                raise ValueError(f"config field ppo.{name} = {v!r} is invalid; allowed: {allowed}")
+        for n in ("lr", "adam_eps", "max_grad_norm", "clip_eps", "vf_clip"):
+            v = getattr(self, n)
+            need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0, n, v, "a finite number > 0")
+        for n in ("gamma", "gae_lambda"):
+            v = getattr(self, n)
+            need(0 <= v <= 1, n, v, "[0, 1]")
+        for n in ("ent_coef", "vf_coef"):
+            v = getattr(self, n)
+            need(math.isfinite(v) and v >= 0, n, v, "a finite number >= 0")
+        for n in ("epochs", "minibatches", "rollout_len"):
+            v = getattr(self, n)
+            need(isinstance(v, int) and v >= 1, n, v, "an integer >= 1")
+        return self
+
+
+@struct.dataclass
+class RunnerState:
+    params: Any
+    opt_state: Any
+    env_state: EnvState
+    obs: Observation
+    key: jax.Array
+    update: jax.Array  # () int32 updates done
+    ep_return: jax.Array  # (E, A) running return of each agent-episode
+
+
+class Transition(NamedTuple):
+    scans: jax.Array
+    state: jax.Array
+    action: jax.Array
+    logp: jax.Array
+    value: jax.Array
+    reward: jax.Array
+    done: jax.Array
+
+
+def flat_inputs(obs: Observation) -> tuple[jax.Array, jax.Array]:
+    """(E, A, F, B) scans and (E, A, 4) state -> network batch (E*A, ...)."""
+    f, b = obs.scans.shape[-2:]
+    scans = obs.scans.reshape(-1, f, b)
+    state = jnp.concatenate([obs.goal, obs.vel], -1).reshape(-1, 4)
+    return scans, state
+
+
+def gaussian_logp(x: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.Array:
+    z = (x - mean) * jnp.exp(-log_std)
+    return jnp.sum(-0.5 * z * z - log_std - 0.5 * jnp.log(2 * jnp.pi), axis=-1)
+
+
+def gaussian_entropy(log_std: jax.Array) -> jax.Array:
+    return jnp.sum(log_std + 0.5 * jnp.log(2 * jnp.pi * jnp.e))
+
+
+def gae(reward: jax.Array, value: jax.Array, done: jax.Array, last_value: jax.Array,
+        gamma: float, lam: float) -> tuple[jax.Array, jax.Array]:
+    """Generalised advantage estimation over a (T, N) rollout (reverse ``lax.scan``).
+
+    ``reward`` already contains the truncation bootstrap; ``done`` cuts the recursion.
+    Returns (advantages, returns), both (T, N).
+    """
+    def step(carry, xs):
+        adv, next_v = carry
+        r, v, d = xs
+        nd = 1.0 - d.astype(jnp.float32)
+        delta = r + gamma * next_v * nd - v
+        adv = delta + gamma * lam * nd * adv
+        return (adv, v), adv
+
+    _, advs = jax.lax.scan(step, (jnp.zeros_like(last_value), last_value), (reward, value, done), reverse=True)
+    return advs, advs + value
+
+
+def ppo_loss(params, apply_fn, batch: Transition, adv: jax.Array, ret: jax.Array, cfg: PPOConfig):
+    """Clipped surrogate + clipped value loss - entropy bonus; returns (loss, aux metrics)."""
+    mean, log_std, value = apply_fn(params, batch.scans, batch.state)
+    logp = gaussian_logp(batch.action, mean, log_std)
+    log_ratio = logp - batch.logp
+    ratio = jnp.exp(log_ratio)
+    if cfg.norm_adv:
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    pg = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv))
+    v_clip = batch.value + jnp.clip(value - batch.value, -cfg.vf_clip, cfg.vf_clip)
+    vf = 0.5 * jnp.mean(jnp.maximum((value - ret) ** 2, (v_clip - ret) ** 2))
+    ent = gaussian_entropy(log_std)
+    loss = pg + cfg.vf_coef * vf - cfg.ent_coef * ent
+    aux = {
+        "loss/policy": pg, "loss/value": vf, "entropy": ent,
+        "approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
+        "clip_frac": jnp.mean((jnp.abs(ratio - 1.0) > cfg.clip_eps).astype(jnp.float32)),
+    }
+    return loss, aux
+
+
+def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
+    if cfg.anneal_lr:
+        lr = optax.linear_schedule(cfg.lr, 0.0, cfg.total_updates_for_anneal * cfg.epochs * cfg.minibatches)
+    else:
+        lr = cfg.lr
+    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm),
+                       optax.inject_hyperparams(optax.adam)(learning_rate=lr, eps=cfg.adam_eps))
+
+
+@dataclass
+class Trainer:
+    env: NavEnv
+    net: nn.Module
+    ppo: PPOConfig
+    num_envs: int
+    init: Callable
+    update_chunk: Callable
+    update_fn: Callable  # one update, un-jitted (for tests)
+
+
+def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int) -> Trainer:
+    """Build the pure functions of PPO for ``num_envs`` vectorised copies of ``env``."""
+    ppo = ppo.validate()
+    tx = make_optimizer(ppo)
+    cfg_env = env.config
+    A = env.num_agents
+    N = num_envs * A
+    T = ppo.rollout_len
+    if (T * N) % ppo.minibatches:
+        raise ValueError(f"rollout_len * num_envs * agents = {T * N} is not divisible by "
+                         f"ppo.minibatches = {ppo.minibatches}")
+    F, B = cfg_env.lidar.frames, cfg_env.lidar.beam_count
+    apply_fn = net.apply
+
+    def init(key, params=None, opt_state=None) -> RunnerState:
+        k_net, k_env, k_run = jax.random.split(key, 3)
+        if params is None:
+            params = net.init(k_net, jnp.zeros((1, F, B)), jnp.zeros((1, 4)))
+        if opt_state is None:
+            opt_state = tx.init(params)
+        env_state, obs = env.batch_reset(k_env, num_envs)
+        runner = RunnerState(params=params, opt_state=opt_state, env_state=env_state, obs=obs, key=k_run,
+                             update=jnp.zeros((), jnp.int32), ep_return=jnp.zeros((num_envs, A)))
+        return jax.tree.map(jnp.copy, runner)  # distinct buffers: the runner is donated to update_chunk
+
+    def rollout(runner: RunnerState):
+        params = runner.params
+
+        def step(carry, _):
+            env_state, obs, key, ep_ret, stats = carry
+            key, k_act, k_env = jax.random.split(key, 3)
+            scans, st = flat_inputs(obs)
+            mean, log_std, value = apply_fn(params, scans, st)
+            action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
+            logp = gaussian_logp(action, mean, log_std)
+            env_state, next_obs, reward, done, info = env.batch_step(k_env, env_state, action.reshape(num_envs, A, 2))
+            trunc = (info["truncated"] & ~info["terminated"]).reshape(N)
+
+            def final_value(_):
+                fs, fst = flat_inputs(info["final_obs"])
+                return apply_fn(params, fs, fst)[2]
+
+            v_final = jax.lax.cond(jnp.any(trunc), final_value, lambda _: jnp.zeros((N,)), None)
+            r = reward.reshape(N)
+            r_boot = r + ppo.gamma * v_final * trunc
+            ep_ret = ep_ret + reward
+            d = done
+            stats = {
+                "arrived": stats["arrived"] + info["arrived"].sum(),
+                "collided": stats["collided"] + info["collided"].sum(),
+                "trapped": stats["trapped"] + (info["truncated"] & ~info["terminated"]).sum(),
+                "ret_sum": stats["ret_sum"] + jnp.where(d, ep_ret, 0.0).sum(),
+                "ret_count": stats["ret_count"] + d.sum(),
+                "reward_sum": stats["reward_sum"] + reward.sum(),
+                "ep_steps_sum": stats["ep_steps_sum"] + jnp.where(info["arrived"], info["ep_steps"], 0).sum(),
+            }
+            ep_ret = jnp.where(d, 0.0, ep_ret)
+            tr = Transition(scans=scans, state=st, action=action, logp=logp, value=value, reward=r_boot,
+                            done=done.reshape(N))
+            return (env_state, next_obs, key, ep_ret, stats), tr
+
+        zero = jnp.zeros((), jnp.float32)
+        stats0 = {k: zero for k in ("arrived", "collided", "trapped", "ret_sum", "ret_count", "reward_sum",
+                                    "ep_steps_sum")}
+        carry = (runner.env_state, runner.obs, runner.key, runner.ep_return, stats0)
+        (env_state, obs, key, ep_ret, stats), traj = jax.lax.scan(step, carry, None, length=T)
+        scans, st = flat_inputs(obs)
+        last_value = apply_fn(params, scans, st)[2]
+        return env_state, obs, key, ep_ret, stats, traj, last_value
+
+    def update(runner: RunnerState, _):
+        env_state, obs, key, ep_ret, stats, traj, last_value = rollout(runner)
+        adv, ret = gae(traj.reward, traj.value, traj.done, last_value, ppo.gamma, ppo.gae_lambda)
+        flat = jax.tree.map(lambda x: x.reshape((T * N,) + x.shape[2:]), traj)
+        adv_f, ret_f = adv.reshape(-1), ret.reshape(-1)
+        mb = T * N // ppo.minibatches
+
+        def epoch(carry, k):
+            params, opt_state = carry
+            perm = jax.random.permutation(k, T * N).reshape(ppo.minibatches, mb)
+
+            def minibatch(carry, idx):
+                params, opt_state = carry
+                batch = jax.tree.map(lambda x: x[idx], flat)
+                (loss, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
+                    params, apply_fn, batch, adv_f[idx], ret_f[idx], ppo)
+                updates, opt_state = tx.update(grads, opt_state, params)
+                params = optax.apply_updates(params, updates)
+                aux = dict(aux, loss=loss, grad_norm=optax.global_norm(grads))
+                return (params, opt_state), aux
+
+            return jax.lax.scan(minibatch, (params, opt_state), perm)
+
+        key, k_perm = jax.random.split(key)
+        (params, opt_state), aux = jax.lax.scan(epoch, (runner.params, runner.opt_state),
+                                                jax.random.split(k_perm, ppo.epochs))
+        metrics = jax.tree.map(jnp.mean, aux)
+        var_y = jnp.var(ret_f)
+        metrics["explained_variance"] = jnp.where(var_y > 0, 1.0 - jnp.var(ret_f - flat.value) / var_y, 0.0)
+        metrics["lr"] = opt_state[1].hyperparams["learning_rate"]
+        ends = stats["arrived"] + stats["collided"] + stats["trapped"]
+        safe = jnp.maximum(ends, 1.0)
+        metrics.update({
+            "episodes": ends, "SR": stats["arrived"] / safe, "CR": stats["collided"] / safe,
+            "TR": stats["trapped"] / safe,
+            "return": stats["ret_sum"] / jnp.maximum(stats["ret_count"], 1.0),
+            "reward_per_step": stats["reward_sum"] / (T * N),
+            "arrival_steps": stats["ep_steps_sum"] / jnp.maximum(stats["arrived"], 1.0),
+            "value_mean": flat.value.mean(), "adv_std": adv_f.std(),
+            "finite": jnp.all(jnp.array([jnp.isfinite(x).all() for x in jax.tree.leaves(params)])),
+        })
+        runner = RunnerState(params=params, opt_state=opt_state, env_state=env_state, obs=obs, key=key,
+                             update=runner.update + 1, ep_return=ep_ret)
+        return runner, metrics
+
+    def update_chunk(runner: RunnerState, num_updates: int):
+        return jax.lax.scan(update, runner, None, length=num_updates)
+
+    return Trainer(env=env, net=net, ppo=ppo, num_envs=num_envs, init=init,
+                   update_chunk=jax.jit(update_chunk, static_argnums=1, donate_argnums=0),
+                   update_fn=update)
+
+
+def shard_runner(runner: RunnerState, devices=None) -> RunnerState:
+    """Place the environment batch (leading axis of env_state/obs/ep_return) across ``devices``
+    and replicate the rest; ``jit`` then runs the update data-parallel."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+    devices = jax.devices() if devices is None else devices
+    mesh = Mesh(np.array(devices), ("data",))
+    rep = NamedSharding(mesh, P())
+    dat = NamedSharding(mesh, P("data"))
+    num_envs = runner.ep_return.shape[0]
+    if num_envs % len(devices):
+        raise ValueError(f"num_envs = {num_envs} must be divisible by the number of devices ({len(devices)})")
+    put = lambda tree, s: jax.tree.map(lambda x: jax.device_put(x, s), tree)
+    return RunnerState(params=put(runner.params, rep), opt_state=put(runner.opt_state, rep),
+                       env_state=put(runner.env_state, dat), obs=put(runner.obs, dat),
+                       key=jax.device_put(runner.key, rep), update=jax.device_put(runner.update, rep),
+                       ep_return=jax.device_put(runner.ep_return, dat))

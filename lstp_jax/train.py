@@ -1,0 +1,332 @@
+"""``python -m lstp_jax.train``: PPO training with the curriculum, checkpoints and resume.
+
+With no arguments it runs the embedded default: a short CPU training of LSTP-Net on
+``single-5`` that visibly learns (the success rate of finished agent-episodes climbs from ~0)
+and saves a checkpoint to ``runs/default``. ``--help`` lists every field with its default.
+
+Brax-style functional core: ``train(config, progress_fn=None) -> run folder``; the command
+is a thin wrapper that parses a ``TrainConfig`` with tyro.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import platform
+import shlex
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Literal, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import checkpoint as ckpt_mod
+from .config import PRESETS, Config, preset
+from .env import NavEnv
+from .networks import POLICIES, make_network, network_kwargs
+from .ppo import PPOConfig, make_train, shard_runner
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training command configuration (every field is a command-line flag)."""
+
+    policy: Literal["lstp", "gru", "linear", "cnn"] = "lstp"
+    """network: LSTP-Net, GRU, Linear or CNN policy (SPEC §7)"""
+    preset: str = "single-5"
+    """curriculum stage to start at (single-5, single-30, multi-10)"""
+    curriculum: bool = True
+    """advance single-5 -> single-30 -> multi-10 on the rolling success rate"""
+    stages: tuple[str, ...] = ("single-5", "single-30", "multi-10")
+    advance_sr: float = 0.9
+    """rolling training success rate that advances the curriculum"""
+    advance_window: int = 20
+    """updates in the rolling success-rate window"""
+    min_stage_updates: int = 20
+    """updates a stage runs at least before it may advance"""
+    total_steps: int = 245_760
+    """agent-steps to train for (the default is a few minutes on a 2-core CPU)"""
+    num_envs: int = 16
+    """parallel environments in single-agent stages"""
+    num_envs_multi: int = 4
+    """parallel environments in multi-agent stages (x agents each)"""
+    reward: Literal["hs", "conventional"] = "hs"
+    """obstacle reward: heading-stability (HS) or conventional (proximity only)"""
+    control_hz: float = 60.0
+    """control rate of the simulator during training (SPEC default 60 Hz)"""
+    max_steps: int = 2500
+    """episode limit T_max (steps) before the scene is re-drawn"""
+    noise: bool = True
+    """sensor and slip noise on"""
+    num_obstacles: int = -1
+    """override the preset's obstacle count (-1: the preset's)"""
+    seed: int = 0
+    out: str = "runs/default"
+    """run folder (config, metrics.csv, tb/, checkpoints/)"""
+    resume: Optional[str] = None
+    """continue the run in this folder after a stop (same steps, optimiser, stage and RNG)"""
+    chunk_updates: int = 1
+    """PPO updates per compiled chunk (the Python loop logs between chunks)"""
+    checkpoint_every: int = 10
+    """updates between checkpoints (and always at the end)"""
+    keep_checkpoints: int = 3
+    net_hidden: int = 256
+    """hidden size of the encoder (SPEC: 256)"""
+    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(rollout_len=64))
+    """PPO settings (SPEC §8 defaults except a shorter rollout for the embedded default)"""
+    devices: int = 0
+    """shard the environment batch over this many devices (0 = all visible)"""
+    progress: bool = True
+    """show a progress bar"""
+    tensorboard: bool = True
+
+    def validate(self) -> "TrainConfig":
+        def need(ok, name, v, allowed):
+            if not ok:
+                raise ValueError(f"--{name.replace('_', '-')} = {v!r} is invalid; allowed: {allowed}")
+        need(self.policy in POLICIES, "policy", self.policy, ", ".join(POLICIES))
+        need(self.preset in PRESETS, "preset", self.preset, ", ".join(PRESETS))
+        for s in self.stages:
+            need(s in PRESETS, "stages", s, ", ".join(PRESETS))
+        need(self.preset in self.stages, "preset", self.preset, f"one of --stages {self.stages}")
+        need(0 < self.advance_sr <= 1, "advance_sr", self.advance_sr, "(0, 1]")
+        need(self.advance_window >= 1, "advance_window", self.advance_window, ">= 1")
+        need(self.total_steps >= 1, "total_steps", self.total_steps, ">= 1")
+        need(self.num_envs >= 1, "num_envs", self.num_envs, ">= 1")
+        need(self.num_envs_multi >= 1, "num_envs_multi", self.num_envs_multi, ">= 1")
+        need(math.isfinite(self.control_hz) and self.control_hz > 0, "control_hz", self.control_hz, "> 0 Hz")
+        need(self.max_steps >= 1, "max_steps", self.max_steps, ">= 1")
+        need(self.chunk_updates >= 1, "chunk_updates", self.chunk_updates, ">= 1")
+        need(self.checkpoint_every >= 1, "checkpoint_every", self.checkpoint_every, ">= 1")
+        need(self.net_hidden >= 4 and self.net_hidden % 4 == 0, "net_hidden", self.net_hidden,
+             "a multiple of 4 (attention heads) >= 4")
+        need(self.devices >= 0, "devices", self.devices, ">= 0")
+        self.ppo.validate()
+        return self
+
+    def env_config(self, stage: str) -> Config:
+        """The environment config of one curriculum stage with this run's overrides."""
+        world = {} if self.num_obstacles < 0 else {"num_obstacles": self.num_obstacles}
+        c = preset(stage).override(reward={"obstacle_reward": self.reward},
+                                   robot={"dt": 1.0 / self.control_hz},
+                                   episode={"max_steps": self.max_steps}, world=world)
+        return c if self.noise else c.without_noise()
+
+    def envs_for(self, stage: str) -> int:
+        return self.num_envs if preset(stage).world.num_agents == 1 else self.num_envs_multi
+
+    def net_kwargs(self, stage: str) -> dict:
+        kw = network_kwargs(self.env_config(stage))
+        if self.policy != "cnn":
+            kw["hidden"] = self.net_hidden
+        return kw
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> "TrainConfig":
+        d = dict(d)
+        d["ppo"] = PPOConfig(**d.get("ppo", {}))
+        d["stages"] = tuple(d.get("stages", TrainConfig.stages))
+        names = {f.name for f in dataclasses.fields(TrainConfig)}
+        bad = set(d) - names
+        if bad:
+            raise ValueError(f"unknown training config field(s): {sorted(bad)}")
+        return TrainConfig(**d)
+
+
+METRIC_KEYS = ("update", "agent_steps", "stage", "SR", "CR", "TR", "episodes", "return", "reward_per_step",
+               "arrival_steps", "rolling_SR", "loss", "loss/policy", "loss/value", "entropy", "approx_kl",
+               "clip_frac", "explained_variance", "grad_norm", "lr", "value_mean", "steps_per_s", "wall_s")
+
+
+class _Stage:
+    """A compiled trainer for one curriculum stage."""
+
+    def __init__(self, cfg: TrainConfig, stage: str):
+        self.name = stage
+        self.env_config = cfg.env_config(stage)
+        self.env = NavEnv(self.env_config)
+        self.net_kwargs = cfg.net_kwargs(stage)
+        self.net = make_network(cfg.policy, **self.net_kwargs)
+        self.num_envs = cfg.envs_for(stage)
+        self.trainer = make_train(self.env, self.net, cfg.ppo, self.num_envs)
+        self.steps_per_update = cfg.ppo.rollout_len * self.num_envs * self.env.num_agents
+
+
+def _devices(cfg: TrainConfig):
+    devs = jax.devices()
+    return devs[: cfg.devices] if cfg.devices else devs
+
+
+def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
+          command: str | None = None) -> Path:
+    """Train; returns the run folder. ``progress_fn(row)`` is called after every update."""
+    if cfg.resume:
+        run = Path(cfg.resume)
+        if not (run / "config.json").is_file():
+            raise FileNotFoundError(f"--resume {str(run)!r}: no config.json there (not a run folder)")
+        saved = TrainConfig.from_dict(json.loads((run / "config.json").read_text())["train"])
+        cfg = dataclasses.replace(saved, resume=str(run), total_steps=cfg.total_steps,
+                                  progress=cfg.progress)
+    cfg = cfg.validate()
+    run = Path(cfg.out if not cfg.resume else cfg.resume)
+    run.mkdir(parents=True, exist_ok=True)
+    devices = _devices(cfg)
+
+    stage_idx = cfg.stages.index(cfg.preset)
+    stage = _Stage(cfg, cfg.stages[stage_idx])
+    key = jax.random.PRNGKey(cfg.seed)
+    history: list[tuple[float, float]] = []  # (arrived, episodes) per update of the current stage
+    update, agent_steps, stage_updates, wall0 = 0, 0, 0, 0.0
+    if cfg.resume:
+        ck = ckpt_mod.latest(run)
+        meta = ckpt_mod.read_meta(ck)
+        stage_idx = meta["stage_index"]
+        stage = _Stage(cfg, cfg.stages[stage_idx])
+        target = stage.trainer.init(jax.random.PRNGKey(0))
+        runner = ckpt_mod.restore_runner(ck, target)
+        update, agent_steps = meta["update"], meta["agent_steps"]
+        stage_updates, wall0 = meta["stage_updates"], meta["wall_s"]
+        history = [tuple(h) for h in meta["sr_history"]]
+        _truncate_csv(run / "metrics.csv", update)
+        print(f"resumed {run} at update {update} ({agent_steps} agent-steps, stage {stage.name})", flush=True)
+    else:
+        runner = stage.trainer.init(jax.random.fold_in(key, stage_idx))
+        (run / "config.json").write_text(json.dumps(
+            {"train": cfg.to_dict(), "env": stage.env_config.to_dict()}, indent=2, default=str))
+        _truncate_csv(run / "metrics.csv", 0)
+    cmd = command or " ".join(shlex.quote(a) for a in ["python", "-m", "lstp_jax.train"] + sys.argv[1:])
+    with open(run / "command.txt", "a") as f:
+        f.write(cmd + "\n")
+    if len(devices) > 1:
+        runner = shard_runner(runner, devices)
+
+    tb = None
+    if cfg.tensorboard:
+        try:
+            from tensorboardX import SummaryWriter
+            tb = SummaryWriter(str(run / "tb"))
+        except ImportError:
+            tb = None
+    bar = None
+    if cfg.progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=cfg.total_steps, initial=min(agent_steps, cfg.total_steps), unit="step",
+                   unit_scale=True, dynamic_ncols=True, desc=stage.name)
+
+    def meta_now() -> dict:
+        env_d = stage.env_config.to_dict()
+        return {"policy": cfg.policy, "net_kwargs": stage.net_kwargs, "env_config": env_d,
+                "train_config": cfg.to_dict(), "config_hash": ckpt_mod.config_hash(env_d),
+                "update": update, "agent_steps": agent_steps, "step": agent_steps,
+                "stage_index": stage_idx, "stage": stage.name, "stage_updates": stage_updates,
+                "sr_history": history[-cfg.advance_window:], "wall_s": wall0 + (time.time() - t_start),
+                "machine": f"{platform.node()} {platform.machine()} {os.cpu_count()} cpu, jax "
+                           f"{jax.__version__} {jax.default_backend()} x{len(devices)}"}
+
+    t_start = time.time()
+    csv_path = run / "metrics.csv"
+    try:
+        while agent_steps < cfg.total_steps:
+            t0 = time.time()
+            runner, metrics = stage.trainer.update_chunk(runner, cfg.chunk_updates)
+            metrics = jax.device_get(metrics)
+            dt = time.time() - t0
+            n = cfg.chunk_updates
+            for i in range(n):
+                m = {k: float(v[i]) for k, v in metrics.items()}
+                if not m.pop("finite") or not all(math.isfinite(v) for v in m.values()):
+                    bad = [k for k, v in m.items() if not math.isfinite(v)]
+                    raise FloatingPointError(
+                        f"non-finite training state at update {update + 1} (metrics {bad or 'params'}); "
+                        f"the last good checkpoint is in {run / 'checkpoints'} — lower --ppo.lr or check the config")
+                update += 1
+                stage_updates += 1
+                agent_steps += stage.steps_per_update
+                history.append((m["SR"] * m["episodes"], m["episodes"]))
+                win = history[-cfg.advance_window:]
+                rolling = sum(a for a, _ in win) / max(1.0, sum(e for _, e in win))
+                row = dict(m, update=update, agent_steps=agent_steps, stage=stage_idx, rolling_SR=rolling,
+                           steps_per_s=stage.steps_per_update * n / dt, wall_s=wall0 + time.time() - t_start)
+                _append_csv(csv_path, row)
+                if tb is not None:
+                    for k in METRIC_KEYS:
+                        if k in row and k not in ("update", "agent_steps"):
+                            tb.add_scalar(k, row[k], agent_steps)
+                if progress_fn is not None:
+                    progress_fn(row)
+            if bar is not None:
+                bar.update(min(stage.steps_per_update * n, cfg.total_steps - bar.n))
+                bar.set_postfix(SR=f"{row['SR']:.2f}", roll=f"{row['rolling_SR']:.2f}", ret=f"{row['return']:.2f}",
+                                sps=f"{row['steps_per_s']:.0f}", refresh=False)
+            # curriculum
+            win_eps = sum(e for _, e in history[-cfg.advance_window:])
+            if (cfg.curriculum and stage_idx + 1 < len(cfg.stages) and stage_updates >= cfg.min_stage_updates
+                    and len(history) >= cfg.advance_window and win_eps > 0 and rolling >= cfg.advance_sr):
+                stage_idx += 1
+                msg = (f"curriculum: rolling SR {rolling:.3f} >= {cfg.advance_sr} -> stage {cfg.stages[stage_idx]} "
+                       f"at update {update} ({agent_steps} agent-steps)")
+                (bar.write if bar is not None else print)(msg)
+                with open(run / "curriculum.log", "a") as f:
+                    f.write(msg + "\n")
+                params, opt_state = jax.device_get((runner.params, runner.opt_state))
+                stage = _Stage(cfg, cfg.stages[stage_idx])
+                runner = stage.trainer.init(jax.random.fold_in(key, stage_idx), params=params, opt_state=opt_state)
+                if len(devices) > 1:
+                    runner = shard_runner(runner, devices)
+                stage_updates, history = 0, []
+                if bar is not None:
+                    bar.set_description(stage.name)
+            if update % cfg.checkpoint_every == 0 or agent_steps >= cfg.total_steps:
+                ckpt_mod.save(run, update, runner.params, runner, meta_now(), keep=cfg.keep_checkpoints)
+    finally:
+        if bar is not None:
+            bar.close()
+        if tb is not None:
+            tb.close()
+    return run
+
+
+def _truncate_csv(path: Path, update: int) -> None:
+    """Keep the header and the rows up to ``update`` (resume) or start a new file."""
+    rows = []
+    if update > 0 and path.is_file():
+        with open(path) as f:
+            rows = [r for r in csv.DictReader(f) if int(float(r["update"])) <= update]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=METRIC_KEYS, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _append_csv(path: Path, row: dict) -> None:
+    with open(path, "a", newline="") as f:
+        csv.DictWriter(f, fieldnames=METRIC_KEYS, extrasaction="ignore").writerow(row)
+
+
+def main(argv: list[str] | None = None) -> None:
+    import tyro
+    argv = sys.argv[1:] if argv is None else argv
+    cfg = tyro.cli(TrainConfig, args=argv, description=__doc__.split("\n\n")[0])
+    if cfg.resume and not any(a.startswith("--total-steps") or a.startswith("--total_steps") for a in argv):
+        saved = Path(cfg.resume) / "config.json"
+        if saved.is_file():
+            cfg = dataclasses.replace(cfg, total_steps=json.loads(saved.read_text())["train"]["total_steps"])
+    try:
+        run = train(cfg, command=" ".join(shlex.quote(a) for a in ["python", "-m", "lstp_jax.train"] + argv))
+    except (ValueError, FileNotFoundError, ckpt_mod.CheckpointError, FloatingPointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(2)
+    print(f"saved {ckpt_mod.latest(run)}")
+
+
+if __name__ == "__main__":
+    main()
