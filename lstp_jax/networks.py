@@ -284,8 +284,13 @@ def make_network(name: str, **kwargs: Any) -> nn.Module:
 
 
 def init_params(net: nn.Module, key: Array, frames: int = 5, beams: int = 130) -> Any:
-    """Initialise ``net``'s parameters for (frames, beams) scans (batch of 1 dummy input)."""
-    return net.init(key, jnp.zeros((1, frames, beams), jnp.float32), jnp.zeros((1, 4), jnp.float32))
+    """Initialise ``net``'s parameters for (frames, beams) scans (batch of 1 dummy input).
+
+    The init is jit-compiled: one compilation (which JAX's persistent compilation cache keeps)
+    instead of eager initialisers that compile every op for every distinct shape.
+    """
+    return jax.jit(net.init)(key, jnp.zeros((1, frames, beams), jnp.float32),
+                             jnp.zeros((1, 4), jnp.float32))
 
 
 def param_count(params: Any) -> int:

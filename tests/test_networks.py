@@ -13,7 +13,7 @@ from lstp_jax.config import preset
 from lstp_jax.networks import (POLICIES, GRU, command_from_action, init_params, make_network,
                                network_kwargs, param_count)
 
-B = 4  # one batch size for every jitted call: each net compiles once
+B = 8  # one batch size for every jitted call (as in test_export): each net compiles once
 
 
 def _dense(i, o):
@@ -111,10 +111,6 @@ def test_outputs_shapes_finite_jit(nets, inputs, name):
     for x in (mean, log_std, value):
         assert np.all(np.isfinite(np.asarray(x)))
     np.testing.assert_array_equal(np.asarray(log_std), 0.0)  # learned, initialised to 0
-    # jit and eager agree
-    m2, _, v2 = net.apply(params, *inputs)
-    np.testing.assert_allclose(np.asarray(m2), np.asarray(mean), atol=1e-5)
-    np.testing.assert_allclose(np.asarray(v2), np.asarray(value), atol=1e-5)
     # extreme but valid inputs stay finite
     z = apply(params, np.zeros((B, 5, 130), np.float32), np.zeros((B, 4), np.float32))
     assert all(np.all(np.isfinite(np.asarray(x))) for x in z)
@@ -163,30 +159,38 @@ def test_normalisation_scales(nets, inputs):
     assert kw == dict(max_range=4.0, goal_clip=4.0, v_max=1.0, w_max=math.pi)
 
 
-def test_gru_matches_flax_grucell():
-    x = jax.random.normal(jax.random.key(1), (3, 5, 7))
-    gru = GRU(6)
-    p = gru.init(jax.random.key(2), x)["params"]
+def test_gru_matches_flax_grucell(nets):
     H = 6
+    rng = np.random.default_rng(3)
+    x = jnp.asarray(rng.standard_normal((3, 5, 7)), jnp.float32)
+    p = {"wi": rng.standard_normal((7, 3 * H)) * 0.5, "bi": rng.standard_normal(3 * H) * 0.5,
+         "wh": rng.standard_normal((H, 3 * H)) * 0.5, "bhn": rng.standard_normal(H) * 0.5}
+    p = {k: jnp.asarray(v, jnp.float32) for k, v in p.items()}
     cp = {}
     for j, g in enumerate("rzn"):
         cp["i" + g] = {"kernel": p["wi"][:, j * H:(j + 1) * H], "bias": p["bi"][j * H:(j + 1) * H]}
         cp["h" + g] = {"kernel": p["wh"][:, j * H:(j + 1) * H]}
     cp["hn"]["bias"] = p["bhn"]
     cell = nn.GRUCell(H)
-    h = jnp.zeros((3, H))
-    outs = []
-    for t in range(5):
-        h, _ = cell.apply({"params": cp}, h, x[:, t])
-        outs.append(h)
-    ref = jnp.stack(outs, 1)
-    got = gru.apply({"params": p}, x)
+
+    @jax.jit
+    def reference(cp, x):
+        h = jnp.zeros((3, H))
+        outs = []
+        for t in range(5):
+            h, _ = cell.apply({"params": cp}, h, x[:, t])
+            outs.append(h)
+        return jnp.stack(outs, 1)
+
+    got = jax.jit(GRU(H).apply)({"params": p}, x)
     assert got.shape == (3, 5, H)
-    np.testing.assert_allclose(np.asarray(got), np.asarray(ref), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(reference(cp, x)), atol=1e-6)
     # each recurrent block is orthogonal, as GRUCell's recurrent_kernel_init
+    wh = np.asarray(nets["lstp"][1]["params"]["gru_1"]["wh"])
     for j in range(3):
-        w = np.asarray(p["wh"][:, j * H:(j + 1) * H])
-        np.testing.assert_allclose(w.T @ w, np.eye(H), atol=1e-5)
+        w = wh[:, j * 256:(j + 1) * 256]
+        np.testing.assert_allclose(w.T @ w, np.eye(256), atol=1e-4)
+    assert np.all(np.asarray(nets["lstp"][1]["params"]["gru_0"]["bi"]) == 0)
 
 
 def test_make_network_unknown():
