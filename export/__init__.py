@@ -26,8 +26,9 @@ _CNN_LAYERS = ("channels", "kernels", "strides", "dense", "action_dim")
 
 
 def config_hash(config: Any) -> str:
-    """A short stable hash of an environment config (sha256 of its sorted JSON, 16 hex digits)."""
-    return hashlib.sha256(config.to_json().encode()).hexdigest()[:16]
+    """A short stable hash of an environment config: sha256 of its sorted compact JSON, 16 hex
+    digits (the same formula as ``lstp_jax.checkpoint.config_hash(config.to_dict())``)."""
+    return hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
 
 
 def flatten_params(params: Mapping, convert: bool = True) -> dict:

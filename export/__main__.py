@@ -1,7 +1,9 @@
 """``python -m export CKPT --out DIR``: checkpoint -> DIR/weights.npz + DIR/policy.json (SPEC §11).
 
-The checkpoint is read with ``lstp_jax.checkpoint.load(CKPT)`` (attributes ``policy``,
-``params``, ``config``, ``meta``); the real work is ``export.export_policy``.
+The checkpoint (a run folder, for its newest checkpoint, or one checkpoint folder) is read with
+``lstp_jax.checkpoint.load(CKPT)`` (attributes ``policy``, ``params``, ``config``, ``meta``,
+``net_kwargs``); the real work is ``export.export_policy``. Exit status 2 with a one-line error
+for a checkpoint that does not load or does not fit its network.
 """
 from __future__ import annotations
 
@@ -25,10 +27,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         loaded = load(args.checkpoint)
-    except (FileNotFoundError, ValueError) as e:
+    except (OSError, ValueError, RuntimeError) as e:  # CheckpointError is a RuntimeError
         print(f"error: cannot load checkpoint {args.checkpoint}: {e}", file=sys.stderr)
         return 2
-    out = export_policy(loaded.policy, loaded.params, loaded.config, args.out, dict(loaded.meta))
+    try:
+        out = export_policy(loaded.policy, loaded.params, loaded.config, args.out, dict(loaded.meta),
+                            net_kwargs=getattr(loaded, "net_kwargs", None))
+    except ValueError as e:
+        print(f"error: cannot export {args.checkpoint}: {e}", file=sys.stderr)
+        return 2
     print(f"exported {loaded.policy} policy (step {loaded.meta.get('step')}) to {out}/"
           f"{{weights.npz,policy.json}}")
     return 0

@@ -353,3 +353,33 @@ def test_cli_with_fake_checkpoint(exported, tmp_path, monkeypatch, capsys):
     v, w = Policy.load(out).act(scans, goal, vel)
     np.testing.assert_allclose(v, exported["cnn"][3], atol=1e-5)
     np.testing.assert_allclose(w, exported["cnn"][4], atol=1e-5)
+
+
+def test_cli_real_checkpoint(tmp_path, capsys):
+    """A tiny real orbax checkpoint (LSTP-Net with hidden 32, written by lstp_jax.checkpoint.save)
+    -> python -m export -> runtime == Flax."""
+    ckpt = pytest.importorskip("lstp_jax.checkpoint")
+    from export.__main__ import main
+    from lstp_jax.networks import network_kwargs
+
+    kw = dict(network_kwargs(CFG), hidden=32)
+    net = make_network("lstp", **kw)
+    params = _random_params(net, 9)
+    env_d = CFG.to_dict()
+    meta = {"policy": "lstp", "net_kwargs": kw, "env_config": env_d, "step": 4096,
+            "config_hash": ckpt.config_hash(env_d)}
+    ckpt.save(tmp_path / "run", 3, params, None, meta)
+    out = tmp_path / "exported"
+    assert main([str(tmp_path / "run"), "--out", str(out)]) == 0
+    spec = json.loads((out / "policy.json").read_text())
+    assert spec["step"] == 4096 and spec["layers"]["hidden"] == 32
+    assert spec["config_hash"] == config_hash(CFG) == ckpt.config_hash(env_d)
+    scans, goal, vel = _inputs(4)
+    mean, _, _ = jax.jit(net.apply)(params, scans, np.concatenate([goal, vel], 1))
+    v, w = command_from_action(mean, CFG.robot.v_max, CFG.robot.w_max)
+    v2, w2 = Policy.load(out).act(scans, goal, vel)
+    np.testing.assert_allclose(v2, np.asarray(v), atol=1e-5)
+    np.testing.assert_allclose(w2, np.asarray(w), atol=1e-5)
+    capsys.readouterr()
+    assert main([str(tmp_path / "nothing"), "--out", str(out)]) == 2
+    assert "cannot load checkpoint" in capsys.readouterr().err
