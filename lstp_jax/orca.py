@@ -75,9 +75,12 @@ The trackable set is therefore { V_H e^{i theta} : V_H <= Vmax(theta) } with
 
 (w <= w_max is in T_eff.) It is approximated by the polygon through the ``kin_edges``
 boundary points at theta_k = 2 pi k / kin_edges (k = 0 is straight ahead at v_max), rotated
-with the robot's heading; each edge is one half-plane. For a star-shaped set the intersection
-of these half-planes lies inside the polygon, and with the defaults the set is convex (tested),
-so the polygon is inscribed. Vmax(pi) = epsilon w_max / pi > 0, so v = 0 is strictly inside.
+with the robot's heading; each edge is one half-plane. The set is star-shaped about 0, so the
+intersection of the edge half-planes is a convex subset of the polygon, and (tested) of the
+trackable set. The set is convex except for a shallow dent straight behind the robot (the
+w_max-limited part, depth ~1e-4 m/s), which the half-planes simply cut off; with 24 edges the
+convex polygon covers 95% of the trackable set's area. Vmax(pi) = epsilon w_max / pi > 0, so
+v = 0 is strictly inside.
 
 Linear programs (``linear_program2`` / ``linear_program3``)
 -----------------------------------------------------------
@@ -97,12 +100,25 @@ w = clip(theta_H / T, +-w_max); v = V_H theta_H sin theta_H / (2 (1 - cos theta_
 = V_H x / tan x with x = theta_H / 2 (-> V_H as theta_H -> 0), clipped to [0, v_max]. When
 V_H is ~0 the robot turns towards its preferred velocity instead (it cannot move anyway).
 
+Preferred velocity and the right-hand rule
+------------------------------------------
+v_pref points at the goal at v_max, slowing linearly within ``slow_radius``. ORCA deadlocks in
+symmetric crowds (RVO2's own circle example perturbs v_pref randomly for that reason; measured
+here: 8 robots swapping across a 3 m circle jam in a ring around the centre, holonomic RVO2
+included, with or without 3 cm start jitter). NH-ORCA's narrow trackable set makes it worse.
+We use a deterministic right-hand rule instead: while another *active* robot is within
+``right_hand_dist``, v_pref is turned clockwise by ``right_hand_bias``, so approaching robots
+all veer right and form a roundabout. Single robots among obstacles (Table I) are unaffected.
+Measured (unicycle, 1500 steps): 4-14 robots on 2.5-4 m circles all arrive for a bias of
+0.35 rad (20 deg) and 3 m; 0.25 rad / 2 m still jams some of them.
+
 Defaults (``OrcaConfig``)
 -------------------------
 epsilon 0.05 m, T 0.2 s (12 control steps at 60 Hz: the discrete heading loop
 theta <- theta (1 - dt/T) is well damped), tau 2 s, tau_obst 1 s, 8 neighbours within 5 m
 (two robots at 1 m/s close 4 m in tau = 2 s), 8 obstacles, 24 kinematic edges, collision
-time step 1/60 s, preferred speed v_max slowing linearly within the last 1 m.
+time step 1/60 s, preferred speed v_max slowing linearly within the last 1 m, right-hand rule
+0.35 rad within 3 m.
 """
 from __future__ import annotations
 
@@ -133,8 +149,8 @@ class OrcaConfig:
     max_obstacles: int = 8  # nearest static obstacles considered
     kin_edges: int = 24  # half-planes approximating the trackable-velocity set
     slow_radius: float = 1.0  # m, preferred speed ramps down linearly inside this goal distance
-    right_hand_bias: float = 0.25  # rad, v_pref turned clockwise while another active robot is near
-    right_hand_dist: float = 2.0  # m, "near" for the right-hand rule (centre distance)
+    right_hand_bias: float = 0.35  # rad, v_pref turned clockwise while another active robot is near
+    right_hand_dist: float = 3.0  # m, "near" for the right-hand rule (centre distance)
 
     def validate(self) -> "OrcaConfig":
         if not (isinstance(self.right_hand_bias, (int, float)) and abs(self.right_hand_bias) < math.pi / 2):
@@ -327,9 +343,10 @@ def trackable_speed(theta, v_max, w_max, epsilon, T):
     t_eff = jnp.maximum(T, a / w_max)
     half_sin = jnp.sin(a / 2)
     b_err = jnp.where(half_sin > 1e-9, epsilon / (t_eff * jnp.where(half_sin > 1e-9, half_sin, 1.0)), jnp.inf)
-    den = a * jnp.sin(a)
-    b_v = jnp.where(den > 1e-9, v_max * 2 * (1 - jnp.cos(a)) / jnp.where(den > 1e-9, den, 1.0), jnp.inf)
-    b_v = jnp.where(a < 1e-6, v_max, b_v)
+    # v <= v_max with v = V_H x / tan x, x = theta / 2 (2 (1 - cos) written as 4 sin^2: no cancellation)
+    x = a / 2
+    b_v = jnp.where(jnp.cos(x) > 1e-9, v_max * jnp.tan(x) / jnp.where(x > 1e-6, x, 1.0), jnp.inf)
+    b_v = jnp.where(x > 1e-6, b_v, v_max)
     return jnp.minimum(jnp.minimum(b_err, b_v), v_max)
 
 
@@ -364,7 +381,10 @@ def linear_program1(points, dirs, mask, line_no, radius, opt, direction_opt: boo
     p = points[line_no]
     d = dirs[line_no]
     dot = _dot(p, d)
-    disc = dot * dot + radius * radius - _dot(p, p)
+    # RVO2 writes dot^2 + r^2 - |p|^2; with |d| = 1 that is r^2 - det(d, p)^2, which does not
+    # cancel for far-away points (collision lines have |p| ~ r / time_step)
+    off = _det(d, p)
+    disc = radius * radius - off * off
     ok = disc >= 0
     sq = jnp.sqrt(jnp.maximum(disc, 0.0))
     t_left = -dot - sq

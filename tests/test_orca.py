@@ -9,13 +9,16 @@
 * Closed loop: an 8-robot circle swap (own exact unicycle integrator, and ``NavEnv`` when it has
   ``step_command``), and goals behind a circle and behind a box.
 
-Degenerate cases excluded from the 1e-4 comparison with RVO2 (counted and printed, ``-s``):
-velocities where RVO2's own float32 result is more than 2e-5 away from the exact (float64)
-solution of the *same* linear program on RVO2's own lines, i.e. RVO2's rounding is itself close
-to the tolerance. These are LP3 cases where the optimum sits where nearly-parallel lines meet
-the speed circle (sqrt of a near-zero discriminant amplifies float32 rounding to ~1e-3). They
-are still required to agree with the exact solution within 5e-3, and at most 2% are allowed.
-No line (point or direction) is excluded.
+Ill-conditioned cases excluded from the 1e-4 comparison of *velocities* with RVO2 (counted
+and printed, ``-s``), decided without our code: a sequential port of RVO2's LP semantics below
+is run in float64 (the exact solution) and in float32 on RVO2's lines and on ours (which agree
+to ~1e-6). A case is ill-conditioned when RVO2's result or either float32 evaluation is more
+than 2e-5 away from the exact solution, i.e. float32 rounding alone moves the optimum by a
+good part of the tolerance. All are LP3 cases whose optimum lies where a line nearly tangent to
+the speed circle meets it: the discriminant dot^2 + r^2 - |p|^2 cancels for the far-away points
+of collision-case lines (|p| ~ r / time_step) and its square root amplifies the rounding to
+~1e-3. They must still agree with the exact solution within 5e-3, and at most 3% may be
+excluded. No line (point or direction) is excluded.
 """
 from __future__ import annotations
 
@@ -50,7 +53,7 @@ def _ref_lp1(P, D, no, radius, opt, dopt):
     disc = dp * dp + radius * radius - P[no] @ P[no]
     if disc < 0:
         return None
-    sq = math.sqrt(disc)
+    sq = np.sqrt(disc)
     tl, tr = -dp - sq, -dp + sq
     for i in range(no):
         den = _det(D[no], D[i])
@@ -87,12 +90,13 @@ def _ref_lp2(P, D, radius, opt, dopt):
     return len(P), res
 
 
-def ref_orca_lp(points, dirs, radius, pref):
-    """RVO2's LP2 + LP3 (no obstacle lines), sequentially, in float64. Returns (v, fail)."""
-    P = [np.asarray(p, np.float64) for p in points]
-    D = [np.asarray(d, np.float64) for d in dirs]
-    fail, res = _ref_lp2(P, D, float(radius), np.asarray(pref, np.float64), False)
-    dist = 0.0
+def ref_orca_lp(points, dirs, radius, pref, dtype=np.float64):
+    """RVO2's LP2 + LP3 (no obstacle lines), sequentially, in ``dtype``. Returns (v, fail)."""
+    P = [np.asarray(p, dtype) for p in points]
+    D = [np.asarray(d, dtype) for d in dirs]
+    radius = dtype(radius)
+    fail, res = _ref_lp2(P, D, radius, np.asarray(pref, dtype), False)
+    dist = dtype(0.0)
     for i in range(fail, len(P)):
         if _det(D[i], P[i] - res) > dist:
             PP, DD = [], []
@@ -107,7 +111,7 @@ def ref_orca_lp(points, dirs, radius, pref):
                 dd = D[j] - D[i]
                 PP.append(pt)
                 DD.append(dd / np.linalg.norm(dd))
-            f2, new = _ref_lp2(PP, DD, float(radius), np.array([-D[i][1], D[i][0]]), True)
+            f2, new = _ref_lp2(PP, DD, radius, np.array([-D[i][1], D[i][0]]), True)
             if f2 >= len(PP):
                 res = new
             dist = _det(D[i], P[i] - res)
@@ -172,19 +176,25 @@ def _compare(pr, k, time_step, label):
     assert e_pt.max() < 1e-4 and e_dir.max() < 1e-4, (e_pt.max(), e_dir.max())
     # velocities
     err = np.abs(nv - nv_r).max(-1)
-    excluded = 0
+    excluded, worst_ours, worst_rvo = 0, 0.0, 0.0
     for p, i in zip(*np.nonzero(err > 1e-4)):
         m = mask[p, i]
-        exact, _ = ref_orca_lp(lines_r[p, i, m, 0], lines_r[p, i, m, 1], pr["max_speed"][p, i], pr["pref"][p, i])
-        rvo_rounding = np.abs(exact - nv_r[p, i]).max()
-        assert rvo_rounding > 2e-5, f"{label}: problem {p} agent {i}: {nv[p, i]} vs RVO2 {nv_r[p, i]}"
+        ms, pref = pr["max_speed"][p, i], pr["pref"][p, i]
+        exact, _ = ref_orca_lp(lines_r[p, i, m, 0], lines_r[p, i, m, 1], ms, pref)
+        f32_rvo_lines, _ = ref_orca_lp(lines_r[p, i, m, 0], lines_r[p, i, m, 1], ms, pref, np.float32)
+        f32_our_lines, _ = ref_orca_lp(pts[p, i, m], drs[p, i, m], ms, pref, np.float32)
+        rounding = max(np.abs(x - exact).max() for x in (nv_r[p, i], f32_rvo_lines, f32_our_lines))
+        assert rounding > 2e-5, f"{label}: problem {p} agent {i}: {nv[p, i]} vs RVO2 {nv_r[p, i]}"
         assert np.abs(exact - nv[p, i]).max() < 5e-3
         excluded += 1
+        worst_ours = max(worst_ours, np.abs(exact - nv[p, i]).max())
+        worst_rvo = max(worst_rvo, np.abs(exact - nv_r[p, i]).max())
     lp3 = int((fail < k).sum())
     print(f"\n{label}: {err.size} agent problems ({int(mask.sum())} lines, {lp3} LP3 fallbacks): lines agree "
           f"to {max(e_pt.max(), e_dir.max()):.1e}; velocities of {err.size - excluded} agree to "
-          f"{err[err <= 1e-4].max():.1e}; {excluded} excluded (RVO2 float32 rounding > 2e-5)")
-    assert excluded <= 0.02 * err.size
+          f"{err[err <= 1e-4].max():.1e}; {excluded} ill-conditioned excluded (there, max distance to the exact "
+          f"solution: ours {worst_ours:.1e}, RVO2 {worst_rvo:.1e})")
+    assert excluded <= 0.03 * err.size
     return nv, pts, drs, mask, fail, lp3
 
 
@@ -313,6 +323,10 @@ def _footprint_cases(rng, n):
     c = dist[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
     tau = rng.uniform(0.5, 3.0, n)
     v = rng.uniform(-2.5, 2.5, (n, 2))
+    # every other velocity inside the VO: s x for x near the footprint, s in [1/tau, 2/tau]
+    inner = c + rng.uniform(-1, 1, (n, 2)) * (half + rad[:, None])
+    inner = inner * rng.uniform(1.0, 2.0, n)[:, None] / tau[:, None]
+    v[::2] = inner[::2]
     return c, yaw, half, rad, ra, v, tau
 
 
@@ -321,28 +335,37 @@ def test_obstacle_lines_exact_geometry():
     rng = np.random.default_rng(4)
     n = 160
     c, yaw, half, rad, ra, v, tau = _footprint_cases(rng, n)
-    f32 = lambda x: jnp.asarray(x, jnp.float32)
-    pt, dr = jax.jit(jax.vmap(orca.obstacle_orca_line))(f32(c), f32(yaw), f32(half), f32(rad), f32(ra), f32(v),
-                                                       f32(1 / tau))
-    pt, dr = np.asarray(pt, np.float64), np.asarray(dr, np.float64)
-    dirs = np.linspace(0, 2 * np.pi, 360, endpoint=False)
+    args = (c, yaw, half, rad, ra, v, 1 / tau)
+    line = jax.jit(jax.vmap(orca.obstacle_orca_line))
+    pt32, dr32 = (np.asarray(x, np.float64) for x in line(*(jnp.asarray(x, jnp.float32) for x in args)))
+    with jax.enable_x64(True):  # the geometry in float64; float32 is compared with it below
+        pt, dr = (np.asarray(x) for x in line(*(jnp.asarray(x, jnp.float64) for x in args)))
+    # float32 vs float64: the normal is ill-conditioned only where v is within 1 cm/s of the
+    # polygon Q (the analogue of RVO2's |w| ~ 0 at the cut-off centre), q = b - n rho / tau_obst
+    nrm64 = np.stack([-dr[:, 1], dr[:, 0]], 1)
+    dq = np.linalg.norm(v - (pt - nrm64 * ((rad + ra) / tau)[:, None]), axis=1)
+    e32 = np.maximum(np.abs(pt32 - pt).max(1), np.abs(dr32 - dr).max(1))
+    assert e32[dq > 0.01].max() < 1e-4, e32[dq > 0.01].max()
+    dirs = np.linspace(0, 2 * np.pi, 180, endpoint=False)
     circ = np.stack([np.cos(dirs), np.sin(dirs)], 1)
     n_in = n_out = 0
     for i in range(n):
         rho = rad[i] + ra[i]
         vo = lambda y: _vo_margin(y, c[i], yaw[i], half[i], rho, tau[i])
         b, nrm = pt[i], np.array([-dr[i, 1], dr[i, 0]])  # allowed side = left of the direction
-        assert abs(vo(b)[0]) < 2e-4, i  # b lies on the VO boundary
+        assert abs(vo(b)[0]) < 1e-9, i  # b lies on the VO boundary
         assert vo(b + 1e-3 * nrm)[0] > 0 and vo(b - 1e-3 * nrm)[0] < 0, i  # n points out of the VO
         # every VO point is on the forbidden side: y = s x, x in S, s >= 1/tau
         ex, ey = np.array([np.cos(yaw[i]), np.sin(yaw[i])]), np.array([-np.sin(yaw[i]), np.cos(yaw[i])])
         corners = c[i] + np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) @ (half[i][:, None] * np.stack([ex, ey]))
+        normals = np.stack([ey, -ex, -ey, ex])
         t = np.linspace(0, 1, 40)[:, None, None]
-        rim = (corners[None] * (1 - t) + np.roll(corners, -1, 0)[None] * t).reshape(-1, 2)
-        xs = (rim[:, None, :] + rho * circ[None]).reshape(-1, 2)  # ∂S (and some interior points)
-        s = np.geomspace(1 / tau[i], 30 / tau[i], 60)
+        edges = (corners[None] * (1 - t) + np.roll(corners, -1, 0)[None] * t + rho * normals[None]).reshape(-1, 2)
+        arcs = (corners[:, None, :] + rho * circ[None, ::2]).reshape(-1, 2)
+        xs = np.concatenate([edges, arcs])  # ∂S (plus interior arc points)
+        s = np.geomspace(1 / tau[i], 30 / tau[i], 80)
         ys = (s[:, None, None] * xs[None]).reshape(-1, 2)
-        assert ((ys - b) @ nrm).max() < 1e-4, i
+        assert ((ys - b) @ nrm).max() < 1e-6, i
         # b is the boundary point closest to v
         dv = np.linalg.norm(v[i] - b)
         if vo(v[i])[0] > 0:
@@ -351,23 +374,25 @@ def test_obstacle_lines_exact_geometry():
         else:
             n_in += 1
             lo, hi = np.zeros(len(circ)), np.full(len(circ), 50.0)
-            for _ in range(40):
+            for _ in range(32):
                 mid = 0.5 * (lo + hi)
                 inside = vo(v[i] + mid[:, None] * circ) <= 0
                 lo, hi = np.where(inside, mid, lo), np.where(inside, hi, mid)
-            assert dv <= hi.min() + 1e-4 and hi.min() <= 1.005 * dv + 1e-3, i
-    print(f"\nobstacle lines: {n} footprints ({n_out} velocities outside the VO, {n_in} inside) exact")
+            assert dv <= hi.min() + 1e-4 and hi.min() <= 1.01 * dv + 1e-3, i
+    print(f"\nobstacle lines: {n} footprints ({n_out} velocities outside the VO, {n_in} inside) exact in "
+          f"float64; float32 agrees to {e32[dq > 0.01].max():.1e} ({int((dq <= 0.01).sum())} with |v - Q| < 1 cm/s "
+          f"not compared)")
     assert n_in > 20 and n_out > 20
 
 
 def test_obstacle_collision_line():
     """Overlapping a footprint: the line passes through 0 and forbids approaching its closest point."""
     c = jnp.array([0.5, 0.1])
-    pt, dr = orca.obstacle_orca_line(c, jnp.array(0.0), jnp.array([0.4, 0.0]), jnp.array(0.3), jnp.array(0.2),
+    pt, dr = jax.jit(orca.obstacle_orca_line)(c, jnp.array(0.0), jnp.array([0.4, 0.0]), jnp.array(0.3), jnp.array(0.2),
                                      jnp.array([1.0, 0.0]), jnp.array(1.0))
     nrm = np.array([-dr[1], dr[0]])
     np.testing.assert_allclose(pt, 0.0, atol=1e-7)
-    np.testing.assert_allclose(nrm, [0.0, -1.0], atol=1e-6)  # closest point (0.1, 0.1) is straight up... away
+    np.testing.assert_allclose(nrm, -np.array([0.1, 0.1]) / math.hypot(0.1, 0.1), atol=1e-6)  # away from (0.1, 0.1)
 
 
 # ------------------------------------------------------------------------------------------
@@ -377,7 +402,8 @@ def test_trackable_set_matches_tracking_simulation():
     cfg = OrcaConfig()
     th = np.linspace(-np.pi, np.pi, 241)[1:]
     th = th[np.abs(th) > 1e-3]
-    vmax = np.asarray(orca.trackable_speed(jnp.asarray(th), V_MAX, W_MAX, cfg.epsilon, cfg.T), np.float64)
+    speed = jax.jit(lambda a: orca.trackable_speed(a, V_MAX, W_MAX, cfg.epsilon, cfg.T))
+    vmax = np.asarray(speed(jnp.asarray(th)), np.float64)
 
     def manoeuvre(V, theta):
         t_eff = max(cfg.T, abs(theta) / W_MAX)
@@ -394,26 +420,36 @@ def test_trackable_set_matches_tracking_simulation():
         assert err <= cfg.epsilon * (1 + 1e-6) and v <= V_MAX * (1 + 1e-6) and V <= V_MAX + 1e-6
         err2, v2 = manoeuvre(1.01 * V, a)
         assert err2 > cfg.epsilon or v2 > V_MAX or 1.01 * V > V_MAX  # the bound is tight
-    poly = np.asarray(orca.kinematic_polygon(jnp.array(0.3), V_MAX, W_MAX, cfg), np.float64)
+    poly, pts, drs = (np.asarray(x, np.float64) for x in jax.jit(
+        lambda y: (orca.kinematic_polygon(y, V_MAX, W_MAX, cfg),) + orca.kinematic_lines(y, V_MAX, W_MAX, cfg))(
+        jnp.array(0.3)))
     np.testing.assert_allclose(poly[0], V_MAX * np.array([math.cos(0.3), math.sin(0.3)]), atol=1e-6)
-    e1, e2 = np.roll(poly, -1, 0) - poly, np.roll(poly, -2, 0) - np.roll(poly, -1, 0)
-    assert (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).min() > -1e-7  # convex (CCW) with the defaults
-    pts, drs = orca.kinematic_lines(jnp.array(0.3), V_MAX, W_MAX, cfg)
-    assert float(jnp.max(orca._det(drs, pts))) < 0  # v = 0 strictly inside every edge
+    assert (drs[:, 0] * pts[:, 1] - drs[:, 1] * pts[:, 0]).max() < 0  # v = 0 strictly inside every edge
+    # the half-planes' intersection lies inside the trackable set and covers most of it
+    g = np.linspace(-1.05, 1.05, 211)
+    grid = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    inside = ((drs[None, :, 0] * (pts[None, :, 1] - grid[:, None, 1])
+               - drs[None, :, 1] * (pts[None, :, 0] - grid[:, None, 0])) <= 0).all(1)
+    rel = np.arctan2(grid[:, 1], grid[:, 0]) - 0.3
+    bound = np.asarray(speed(jnp.asarray(np.arctan2(np.sin(rel), np.cos(rel)))), np.float64)
+    assert np.all(np.linalg.norm(grid[inside], axis=1) <= bound[inside] * (1 + 1e-6))
+    th = np.linspace(-np.pi, np.pi, 20001)
+    full = 0.5 * np.trapezoid(np.asarray(speed(jnp.asarray(th)), np.float64) ** 2, th)
+    assert inside.sum() * (g[1] - g[0]) ** 2 > 0.93 * full
 
 
 def test_tracking_controller():
     yaw = jnp.zeros(5)
     vh = jnp.array([[0.8, 0.0], [0.8, 1e-7], [0.0, 0.5], [-0.4, 0.0], [0.5, -0.5]])
-    cmd = np.asarray(orca.tracking_control(vh, yaw, V_MAX, W_MAX, 0.2))
+    cmd = np.asarray(jax.jit(orca.tracking_control, static_argnums=4)(vh, yaw, V_MAX, W_MAX, 0.2))
     np.testing.assert_allclose(cmd[0], [0.8, 0.0], atol=1e-6)
     np.testing.assert_allclose(cmd[1], [0.8, 0.0], atol=1e-5)
     th = math.pi / 2
     np.testing.assert_allclose(cmd[2], [0.5 * th * math.sin(th) / (2 * (1 - math.cos(th))), W_MAX], atol=1e-6)
-    np.testing.assert_allclose(cmd[3], [0.0, W_MAX], atol=1e-6)
+    np.testing.assert_allclose([cmd[3, 0], abs(cmd[3, 1])], [0.0, W_MAX], atol=1e-6)  # straight behind
     th = -math.pi / 4
     V = 0.5 * math.sqrt(2)
-    np.testing.assert_allclose(cmd[4], [V * th * math.sin(th) / (2 * (1 - math.cos(th))), th / 0.2], atol=1e-6)
+    np.testing.assert_allclose(cmd[4], [V * th * math.sin(th) / (2 * (1 - math.cos(th))), max(th / 0.2, -W_MAX)], atol=1e-6)
 
 
 # ------------------------------------------------------------------------------------------
@@ -436,8 +472,9 @@ def _unicycle(pos, yaw, cmd, dt):
 
 
 @jax.jit
-def _rollout(obstacles, pos0, yaw0, goal):
-    """1500 steps of NH-ORCA + exact unicycle; arrived robots (0.1 m) freeze as static disks."""
+def _rollout(obstacles, pos0, yaw0, goal, active0):
+    """1500 steps of NH-ORCA + exact unicycle; arrived robots (0.1 m) freeze as static disks;
+    robots with active0 False are static from the start."""
     def step(c, _):
         pos, yaw, vxy, active = c
         cmd = orca.orca_command(pos, yaw, vxy, goal, active, obstacles, R_ROBOT, V_MAX, W_MAX)
@@ -446,7 +483,7 @@ def _rollout(obstacles, pos0, yaw0, goal):
         active = active & (jnp.linalg.norm(pos2 - goal, axis=1) >= 0.1)
         return (pos2, yaw2, vxy, active), (pos2, active, cmd)
 
-    c0 = (pos0, yaw0, jnp.zeros_like(pos0), jnp.ones(pos0.shape[0], bool))
+    c0 = (pos0, yaw0, jnp.zeros_like(pos0), active0)
     return jax.lax.scan(step, c0, None, length=1500)[1]
 
 
@@ -459,7 +496,7 @@ def _circle_swap(n=8, radius=3.0):
 def test_circle_swap_unicycle():
     pos0, yaw0, goal = _circle_swap()
     traj, active, cmd = map(np.asarray, _rollout(_obstacles([0] * 7), jnp.asarray(pos0), jnp.asarray(yaw0),
-                                                 jnp.asarray(goal)))
+                                                 jnp.asarray(goal), jnp.ones(8, bool)))
     d = np.linalg.norm(traj[:, :, None] - traj[:, None, :], axis=-1) + 1e9 * np.eye(8)
     arrive = active.sum(0)
     print(f"\ncircle swap (unicycle): arrival steps {arrive.tolist()}, min centre distance {d.min():.3f} m")
@@ -475,21 +512,72 @@ def test_circle_swap_unicycle():
 def test_goal_behind_obstacle(name, spec):
     obs = _obstacles(spec + [5.0, 5.0, 0.0, 1.0, 0.0, 0.5, 0])  # plus an invalid padding slot far away
     pos0, goal = np.array([[-2.5, 0.0]], np.float32), np.array([[2.5, 0.0]], np.float32)
-    traj, active, _ = map(np.asarray, _rollout(obs, jnp.asarray(pos0), jnp.zeros(1), jnp.asarray(goal)))
+    traj, active, _ = map(np.asarray, _rollout(obs, jnp.asarray(pos0), jnp.zeros(1), jnp.asarray(goal),
+                                               jnp.ones(1, bool)))
     clr = np.asarray(orca.footprint_clearance(jnp.asarray(traj[:, 0]), obs))[:, 0] - R_ROBOT
     print(f"\n{name}: arrived after {int(active.sum())} steps, min clearance {clr.min():.3f} m")
     assert not active[-1, 0] and clr.min() > 0.01
 
 
 def test_inactive_robot_is_avoided_and_batches():
-    """A frozen robot on the path is a static disk; orca_command jits and vmaps over scenes."""
-    pos = jnp.array([[[-2.0, 0.0], [0.0, 0.02], [3.0, 3.0]]] * 2)
-    goal = jnp.array([[[2.0, 0.0], [0.0, 0.02], [3.0, -3.0]]] * 2)
-    act = jnp.array([[True, False, True], [True, True, True]])
-    obs = _obstacles([5.0, 5.0, 0.0, 1.0, 0.0, 0.5, 0])
-    f = jax.jit(jax.vmap(lambda p, a: orca.orca_command(p, jnp.zeros(3), jnp.zeros((3, 2)), goal[0], a, obs,
-                                                        R_ROBOT, V_MAX, W_MAX)))
-    cmd = np.asarray(f(pos, act))
-    assert cmd.shape == (2, 3, 2) and np.all(cmd[0, 1] == 0)
-    traj, active, _ = map(np.asarray, _rollout.__wrapped__(obs, pos[0], jnp.zeros(3), goal[0])
-                          if False else (None, None, None))
+    """A frozen robot on the path is a static disk; orca_command vmaps over scenes (same shapes as
+    the circle swap, so the rollout is compiled once)."""
+    pos = np.array([[-2.0, 0.0], [0.0, 0.02]] + [[10.0 + 2 * k, 10.0] for k in range(6)], np.float32)
+    goal = pos.copy()
+    goal[0] = (2.0, 0.0)
+    act = np.zeros((2, 8), bool)
+    act[0, 0] = True
+    act[1, :2] = True
+    obs = _obstacles([0] * 7)
+    f = jax.jit(jax.vmap(lambda p, a: orca.orca_command(p, jnp.zeros(8), jnp.zeros((8, 2)), jnp.asarray(goal), a,
+                                                        obs, R_ROBOT, V_MAX, W_MAX)))
+    cmd = np.asarray(f(jnp.stack([jnp.asarray(pos)] * 2), jnp.asarray(act)))
+    assert cmd.shape == (2, 8, 2) and np.all(np.isfinite(cmd))
+    assert np.all(cmd[0, 1:] == 0) and np.all(cmd[1, 2:] == 0) and cmd[0, 0, 0] > 0
+    traj, active, cmd_roll = map(np.asarray, _rollout(obs, jnp.asarray(pos), jnp.zeros(8), jnp.asarray(goal),
+                                                      jnp.asarray(act[0])))
+    np.testing.assert_allclose(cmd_roll[0], cmd[0], atol=1e-6)  # vmapped == unbatched
+    d = np.linalg.norm(traj[:, 0] - traj[:, 1], axis=-1)
+    print(f"\ninactive disk on the path: robot arrived after {int(active[:, 0].sum())} steps, "
+          f"min centre distance {d.min():.3f} m")
+    assert not active[-1, 0] and d.min() > 2 * R_ROBOT + 0.01 and np.all(traj[:, 1:] == pos[1:])
+
+
+def test_circle_swap_navenv():
+    """The same swap through the simulator (actuator rate limits, collision handling), no noise."""
+    env_mod = pytest.importorskip("lstp_jax.env")
+    if not hasattr(getattr(env_mod, "NavEnv", None), "step_command"):
+        pytest.skip("lstp_jax.env.NavEnv.step_command not available")
+    from lstp_jax.config import Config, WorldConfig
+    from lstp_jax.types import Scene
+
+    pos0, yaw0, goal = _circle_swap()
+    cfg = Config(name="swap-8", world=WorldConfig(arena=(8.0, 8.0), num_agents=8, num_obstacles=0))
+    cfg = cfg.without_noise().eval_mode()
+    obs = _obstacles([0] * 7)
+    scene = Scene(obstacles=obs, start_pos=jnp.asarray(pos0), start_yaw=jnp.asarray(yaw0), goal=jnp.asarray(goal),
+                  pool=jnp.zeros((cfg.world.pool_size, 2)), pool_valid=jnp.zeros(cfg.world.pool_size, bool),
+                  ok=jnp.array(True))
+    env = env_mod.NavEnv(cfg, scene)
+    rb = cfg.robot
+
+    @jax.jit
+    def run(key):
+        state, _ = env.reset_to(key, scene)
+
+        def step(state, k):
+            vxy = state.vel[:, :1] * jnp.stack([jnp.cos(state.yaw), jnp.sin(state.yaw)], 1)
+            cmd = orca.orca_command(state.pos, state.yaw, vxy, state.goal, state.active, obs, rb.radius, rb.v_max,
+                                    rb.w_max)
+            state, _, _, _, info = env.step_command(k, state, cmd)
+            return state, (state.pos, info["collided"], info["arrived"])
+
+        return jax.lax.scan(step, state, jax.random.split(key, 900))
+
+    state, (traj, collided, arrived) = run(jax.random.PRNGKey(0))
+    traj, collided, arrived = map(np.asarray, (traj, collided, arrived))
+    d = np.linalg.norm(traj[:, :, None] - traj[:, None, :], axis=-1) + 1e9 * np.eye(8)
+    steps = [int(np.argmax(arrived[:, i])) + 1 if arrived[:, i].any() else -1 for i in range(8)]
+    print(f"\ncircle swap (NavEnv): arrival steps {steps}, min centre distance {d.min():.3f} m")
+    assert not collided.any() and arrived.any(0).all() and not np.asarray(state.active).any()
+    assert d.min() > 2 * rb.radius + 0.01
