@@ -1,0 +1,96 @@
+"""GAE against a numpy reference; PPO loss terms against hand-computed values."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lstp_jax.ppo import PPOConfig, Transition, gae, gaussian_entropy, gaussian_logp, ppo_loss
+
+
+def gae_reference(r, v, d, last, gamma, lam):
+    T, N = r.shape
+    adv = np.zeros((T, N))
+    nxt_adv = np.zeros(N)
+    nxt_v = last.copy()
+    for t in reversed(range(T)):
+        nd = 1.0 - d[t]
+        delta = r[t] + gamma * nxt_v * nd - v[t]
+        nxt_adv = delta + gamma * lam * nd * nxt_adv
+        adv[t] = nxt_adv
+        nxt_v = v[t]
+    return adv, adv + v
+
+
+def test_gae_matches_numpy():
+    rng = np.random.default_rng(0)
+    T, N = 37, 5
+    r, v = rng.normal(size=(T, N)), rng.normal(size=(T, N))
+    d = rng.random((T, N)) < 0.1
+    last = rng.normal(size=N)
+    adv, ret = gae(jnp.asarray(r), jnp.asarray(v), jnp.asarray(d), jnp.asarray(last), 0.99, 0.95)
+    ra, rr = gae_reference(r, v, d.astype(float), last, 0.99, 0.95)
+    np.testing.assert_allclose(adv, ra, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ret, rr, rtol=1e-5, atol=1e-5)
+
+
+def test_gae_one_step_cases():
+    # terminal step: advantage = r - v; non-terminal: r + gamma * v_next - v
+    adv, _ = gae(jnp.array([[1.0, 1.0]]), jnp.array([[0.5, 0.5]]), jnp.array([[True, False]]),
+                 jnp.array([2.0, 2.0]), 0.9, 0.95)
+    np.testing.assert_allclose(adv[0], [0.5, 1.0 + 0.9 * 2.0 - 0.5], atol=1e-6)
+
+
+def test_gaussian_logp_and_entropy():
+    x, m, ls = jnp.array([[0.3, -1.0]]), jnp.array([[0.0, 0.5]]), jnp.array([0.2, -0.4])
+    s = np.exp([0.2, -0.4])
+    ref = sum(-0.5 * ((xi - mi) / si) ** 2 - math.log(si) - 0.5 * math.log(2 * math.pi)
+              for xi, mi, si in zip([0.3, -1.0], [0.0, 0.5], s))
+    assert float(gaussian_logp(x, m, ls)[0]) == pytest.approx(ref, rel=1e-6)
+    assert float(gaussian_entropy(ls)) == pytest.approx(sum(0.5 * math.log(2 * math.pi * math.e * si ** 2) for si in s), rel=1e-6)
+
+
+def test_ppo_loss_hand_computed():
+    """A 'network' with fixed outputs lets every term be computed by hand."""
+    mean_out = jnp.array([[0.0, 0.0], [0.0, 0.0]])
+    log_std = jnp.zeros(2)
+    value_out = jnp.array([1.0, 0.0])
+    apply_fn = lambda params, scans, state: (mean_out + params["shift"], log_std, value_out)
+    params = {"shift": jnp.zeros(2)}
+    actions = jnp.array([[0.1, 0.0], [0.0, -0.2]])
+    new_logp = np.asarray(gaussian_logp(actions, mean_out, log_std))
+    old_logp = jnp.asarray(new_logp - np.array([0.3, -0.1]))  # ratios e^0.3 = 1.35, e^-0.1 = 0.905
+    batch = Transition(scans=jnp.zeros((2, 1, 1)), state=jnp.zeros((2, 4)), action=actions, logp=old_logp,
+                       value=jnp.array([0.5, 0.1]), reward=jnp.zeros(2), done=jnp.zeros(2, bool))
+    adv = jnp.array([1.0, -1.0])
+    ret = jnp.array([2.0, 0.5])
+    cfg = PPOConfig(norm_adv=False)
+    loss, aux = ppo_loss(params, apply_fn, batch, adv, ret, cfg)
+    r = np.exp([0.3, -0.1])
+    pg = -np.mean([min(r[0] * 1.0, 1.2 * 1.0), min(r[1] * -1.0, 0.8 * -1.0)])
+    # value 1.0 vs old 0.5 clipped to 0.7; value 0.0 vs old 0.1: unclipped (within 0.2)
+    vf = 0.5 * np.mean([max((1.0 - 2.0) ** 2, (0.7 - 2.0) ** 2), max((0.0 - 0.5) ** 2, (0.0 - 0.5) ** 2)])
+    ent = 2 * 0.5 * math.log(2 * math.pi * math.e)
+    assert float(aux["loss/policy"]) == pytest.approx(pg, rel=1e-5)
+    assert float(aux["loss/value"]) == pytest.approx(vf, rel=1e-5)
+    assert float(aux["entropy"]) == pytest.approx(ent, rel=1e-5)
+    assert float(loss) == pytest.approx(pg + 1.0 * vf - 0.01 * ent, rel=1e-5)
+    assert float(aux["clip_frac"]) == pytest.approx(0.5)  # only the first ratio leaves [0.8, 1.2]
+    assert float(aux["approx_kl"]) == pytest.approx(np.mean((r - 1) - np.log(r)), rel=1e-4)
+
+
+def test_advantage_normalisation():
+    apply_fn = lambda p, s, st: (jnp.zeros((4, 2)), jnp.zeros(2), jnp.zeros(4))
+    batch = Transition(scans=jnp.zeros((4, 1, 1)), state=jnp.zeros((4, 4)), action=jnp.zeros((4, 2)),
+                       logp=gaussian_logp(jnp.zeros((4, 2)), jnp.zeros((4, 2)), jnp.zeros(2)),
+                       value=jnp.zeros(4), reward=jnp.zeros(4), done=jnp.zeros(4, bool))
+    _, aux = ppo_loss({}, apply_fn, batch, jnp.array([1.0, 2.0, 3.0, 4.0]), jnp.zeros(4), PPOConfig())
+    assert abs(float(aux["loss/policy"])) < 1e-6  # ratio 1, normalised advantages mean 0
+
+
+def test_ppo_config_validation():
+    with pytest.raises(ValueError, match="ppo.lr"):
+        PPOConfig(lr=-1.0).validate()
+    with pytest.raises(ValueError, match="ppo.gamma"):
+        PPOConfig(gamma=1.5).validate()

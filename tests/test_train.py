@@ -1,0 +1,117 @@
+"""The training command: resume equivalence, data parallelism, errors, checkpoint loading."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from lstp_jax import checkpoint
+from lstp_jax.ppo import PPOConfig
+from lstp_jax.train import TrainConfig, main, train
+
+TINY = dict(preset="single-5", curriculum=False, net_hidden=8, num_envs=2, max_steps=30, checkpoint_every=1,
+            ppo=PPOConfig(rollout_len=8, minibatches=2, epochs=1), progress=False, tensorboard=False)
+
+
+class Killed(Exception):
+    pass
+
+
+def test_resume_equals_uninterrupted(tmp_path):
+    steps = 4 * 16  # 4 updates of 8 steps x 2 envs
+    full = train(TrainConfig(**TINY, total_steps=steps, out=str(tmp_path / "full")))
+
+    def kill_at_3(row):
+        if row["update"] == 3:
+            raise Killed()  # a stop between chunks: update 3 is lost, checkpoint 2 is on disk
+
+    with pytest.raises(Killed):
+        train(TrainConfig(**TINY, total_steps=steps, out=str(tmp_path / "cut")), progress_fn=kill_at_3)
+    assert checkpoint.latest(tmp_path / "cut").name == "step_000000002"
+    resumed = train(TrainConfig(**TINY, total_steps=steps, resume=str(tmp_path / "cut")))
+    a, b = checkpoint.load(full), checkpoint.load(resumed)
+    assert a.meta["update"] == b.meta["update"] == 4 and a.meta["agent_steps"] == b.meta["agent_steps"] == steps
+    for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params)):
+        np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
+    ra = (tmp_path / "full" / "metrics.csv").read_text().splitlines()
+    rb = (tmp_path / "cut" / "metrics.csv").read_text().splitlines()
+    assert len(ra) == len(rb) == 5
+    # identical losses row by row (the wall-clock columns differ)
+    col = ra[0].split(",").index("loss")
+    assert [r.split(",")[col] for r in ra[1:]] == [r.split(",")[col] for r in rb[1:]]
+
+
+def test_checkpoint_load_and_errors(tmp_path):
+    run = train(TrainConfig(**TINY, total_steps=16, out=str(tmp_path / "r")))
+    lp = checkpoint.load(run)
+    assert lp.policy == "lstp" and lp.meta["step"] == 16 and lp.config.world.num_agents == 1
+    net = lp.network()
+    mean, log_std, value = net.apply(lp.params, np.zeros((3, 5, 130), np.float32), np.zeros((3, 4), np.float32))
+    assert mean.shape == (3, 2) and value.shape == (3,)
+    assert (run / "config.json").is_file() and (run / "command.txt").is_file()
+    with pytest.raises(checkpoint.CheckpointError, match="does not exist"):
+        checkpoint.load(tmp_path / "nowhere")
+    with pytest.raises(checkpoint.CheckpointError, match="no complete checkpoint"):
+        checkpoint.load(tmp_path)
+    ck = checkpoint.latest(run)
+    (ck / "meta.json").write_text("{broken")
+    with pytest.raises(checkpoint.CheckpointError, match="corrupt checkpoint"):
+        checkpoint.load(ck)
+    # a half-written checkpoint (no meta.json, as a kill during save leaves under .tmp-) is skipped
+    (run / "checkpoints" / ".tmp-step_000000009-1").mkdir()
+    assert checkpoint.latest(run).name.startswith("step_")
+
+
+def test_bad_flags_give_clear_errors(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["--policy", "transformer"])
+    with pytest.raises(SystemExit) as e:
+        main(["--preset", "single-7", "--out", str(tmp_path / "x")])
+    assert e.value.code == 2 and "--preset" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["--resume", str(tmp_path / "missing")])
+    assert e.value.code == 2 and "no config.json" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["--control-hz", "-5", "--out", str(tmp_path / "y")])
+    assert e.value.code == 2 and "--control-hz" in capsys.readouterr().err
+
+
+def test_help_lists_fields(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    for flag in ("--policy", "--preset", "--total-steps", "--num-envs", "--seed", "--out", "--reward",
+                 "--curriculum", "--resume", "--ppo.lr", "--control-hz"):
+        assert flag in out
+
+
+TWO_DEVICES = textwrap.dedent("""
+    import os, sys, json
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+    import jax
+    from lstp_jax.ppo import PPOConfig
+    from lstp_jax.train import TrainConfig, train
+    assert len(jax.devices()) == 2
+    out = {}
+    for n in (1, 2):
+        rows = []
+        train(TrainConfig(preset="single-5", curriculum=False, net_hidden=8, num_envs=4, max_steps=30,
+                          ppo=PPOConfig(rollout_len=8, minibatches=2, epochs=1), progress=False, tensorboard=False,
+                          total_steps=2 * 32, devices=n, out=sys.argv[1] + f"/d{n}"), progress_fn=rows.append)
+        out[n] = [[r["loss"], r["loss/value"], r["loss/policy"], r["grad_norm"]] for r in rows]
+    print(json.dumps(out))
+""")
+
+
+def test_two_devices_match_one(tmp_path):
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    res = subprocess.run([sys.executable, "-c", TWO_DEVICES, str(tmp_path)], capture_output=True, text=True,
+                         env=env, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    np.testing.assert_allclose(out["1"], out["2"], rtol=2e-4, atol=1e-5)
