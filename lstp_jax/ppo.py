@@ -166,6 +166,7 @@ class Trainer:
     init: Callable
     update_chunk: Callable
     update_fn: Callable  # one update, un-jitted (for tests)
+    rollout_fn: Callable  # the rollout part alone, jitted (for benchmarks)
 
 
 def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int) -> Trainer:
@@ -288,7 +289,8 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int) -> Tr
 
     return Trainer(env=env, net=net, ppo=ppo, num_envs=num_envs, init=init,
                    update_chunk=jax.jit(update_chunk, static_argnums=1, donate_argnums=0),
-                   update_fn=update)
+                   update_fn=update,
+                   rollout_fn=jax.jit(lambda r: rollout(r)[4]))
 
 
 def shard_runner(runner: RunnerState, devices=None) -> RunnerState:

@@ -1,0 +1,126 @@
+"""End-to-end PPO training throughput (rollout + update) for the four policies.
+
+    python benchmarks/train_throughput.py [--policies lstp gru linear cnn] [--preset single-30]
+        [--num-envs 16] [--rollout-len 256] [--updates 2] [--json OUT] [--quick]
+
+For each policy: compile time of one update, then the mean wall time of ``--updates`` updates,
+split into the rollout (env + policy forward, measured alone) and the rest (GAE + 3 epochs x 8
+minibatches of PPO). SPEC §8 settings by default (rollout 256, 3 epochs, 8 minibatches).
+
+The *floor* column is what the network alone costs: XLA's FLOP count of one forward pass per
+rollout sample plus one forward+backward pass per sample and epoch, divided by this machine's
+measured dense float32 matmul rate: no implementation of this PPO on this CPU can beat it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lstp_jax.config import preset
+from lstp_jax.env import NavEnv
+from lstp_jax.networks import make_network, network_kwargs, param_count
+from lstp_jax.ppo import PPOConfig, Transition, make_train, ppo_loss
+
+
+def matmul_rate(n: int = 1024, reps: int = 10) -> float:
+    """Measured dense float32 matmul FLOP/s (n x n)."""
+    a = jnp.ones((n, n), jnp.float32)
+    f = jax.jit(lambda x: x @ x)
+    f(a).block_until_ready()
+    t = time.perf_counter()
+    for _ in range(reps):
+        out = f(a)
+    out.block_until_ready()
+    return 2 * n ** 3 * reps / (time.perf_counter() - t)
+
+
+def flops(fn, *args) -> float:
+    ca = jax.jit(fn).lower(*args).compile().cost_analysis()
+    ca = ca[0] if isinstance(ca, (list, tuple)) else ca
+    return float(ca.get("flops", float("nan")))
+
+
+def network_flops(net, params, batch: int = 256) -> tuple[float, float]:
+    """(forward, forward+backward of the PPO loss) FLOPs per sample."""
+    scans = jnp.zeros((batch, 5, 130))
+    st = jnp.zeros((batch, 4))
+    fwd = flops(lambda p, s, x: net.apply(p, s, x), params, scans, st) / batch
+    tr = Transition(scans=scans, state=st, action=jnp.zeros((batch, 2)), logp=jnp.zeros(batch),
+                    value=jnp.zeros(batch), reward=jnp.zeros(batch), done=jnp.zeros(batch, bool))
+    grad = jax.grad(lambda p: ppo_loss(p, net.apply, tr, jnp.ones(batch), jnp.zeros(batch), PPOConfig())[0])
+    bwd = flops(grad, params) / batch
+    return fwd, bwd
+
+
+def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, updates: int, rate: float) -> dict:
+    cfg = preset(preset_name)
+    env = NavEnv(cfg)
+    net = make_network(policy, **network_kwargs(cfg))
+    ppo = PPOConfig(rollout_len=rollout_len)
+    tr = make_train(env, net, ppo, num_envs)
+    runner = tr.init(jax.random.PRNGKey(0))
+    samples = rollout_len * num_envs * env.num_agents
+    t = time.perf_counter()
+    runner, m = tr.update_chunk(runner, 1)
+    jax.block_until_ready(m)
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    for _ in range(updates):
+        runner, m = tr.update_chunk(runner, 1)
+    jax.block_until_ready(m)
+    per_update = (time.perf_counter() - t) / updates
+    r = tr.rollout_fn(runner)
+    jax.block_until_ready(r)
+    t = time.perf_counter()
+    for _ in range(updates):
+        r = tr.rollout_fn(runner)
+    jax.block_until_ready(r)
+    per_rollout = (time.perf_counter() - t) / updates
+    fwd, bwd = network_flops(net, runner.params)
+    floor_s = samples * (fwd + ppo.epochs * bwd) / rate
+    return {
+        "policy": policy, "preset": preset_name, "num_envs": num_envs, "rollout_len": rollout_len,
+        "samples_per_update": samples, "params": param_count(runner.params),
+        "compile_s": first - per_update, "update_s": per_update, "rollout_s": per_rollout,
+        "learn_s": per_update - per_rollout, "agent_steps_per_s": samples / per_update,
+        "fwd_flops_per_sample": fwd, "train_flops_per_sample": fwd + ppo.epochs * bwd,
+        "floor_agent_steps_per_s": samples / floor_s,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--policies", nargs="+", default=["lstp", "gru", "linear", "cnn"])
+    ap.add_argument("--preset", default="single-30")
+    ap.add_argument("--num-envs", type=int, default=16)
+    ap.add_argument("--rollout-len", type=int, default=256)
+    ap.add_argument("--updates", type=int, default=2)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--quick", action="store_true", help="rollout 64, 1 timed update")
+    a = ap.parse_args()
+    if a.quick:
+        a.rollout_len, a.updates = 64, 1
+    rate = matmul_rate()
+    rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, rate) for p in a.policies]
+    print(f"\nmachine: {platform.machine()} {os.cpu_count()} cores, jax {jax.__version__} "
+          f"{jax.default_backend()}, measured matmul {rate / 1e9:.0f} GFLOP/s; preset {a.preset}, "
+          f"{a.num_envs} envs x {a.rollout_len} steps, 3 epochs x 8 minibatches\n")
+    print("| policy | params | compile s | rollout s | update (GAE+SGD) s | agent-steps/s | floor agent-steps/s | train MFLOP/sample |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['policy']} | {r['params']:,} | {r['compile_s']:.1f} | {r['rollout_s']:.2f} | {r['learn_s']:.2f} | "
+              f"{r['agent_steps_per_s']:,.0f} | {r['floor_agent_steps_per_s']:,.0f} | {r['train_flops_per_sample'] / 1e6:.1f} |")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"matmul_flops_per_s": rate, "rows": rows}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
