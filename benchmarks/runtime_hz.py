@@ -5,9 +5,10 @@
 For every policy type: random (initialised) parameters are exported with ``export_policy`` and
 loaded with ``export.runtime.Policy``; one decision is ``act(frames (5,130), goal (2,), vel (2,))
 -> (v, w)`` as floats. The JAX column times ``jax.jit(apply + command_from_action)`` on batch-1
-numpy inputs including the host round trip (what a robot loop would pay). Rates are the median
-over 5 rounds. Threads: OMP/OpenBLAS/MKL set to 1 before numpy is imported and XLA's CPU client
-restricted to one intra-op thread.
+numpy inputs including the host round trip (what a robot loop would pay). Rates: 1 / median
+latency of individually timed calls (the uncontended rate, robust to time-slicing on a shared
+machine) and the plain throughput (calls / wall time) beside it. Threads: OMP/OpenBLAS/MKL set
+to 1 before numpy is imported and XLA's CPU client restricted to one intra-op thread.
 
 FLOPs per decision are counted by ``Policy.flops_per_decision`` (2 per multiply-add of the
 runtime's matrix products, 1 per elementwise op). The Raspberry Pi 3 estimate assumes an
@@ -45,22 +46,24 @@ PI3_GFLOPS = (1.0, 2.0)  # effective float32 numpy GFLOP/s on a Raspberry Pi 3 (
 PI3_BANDWIDTH = 2.0e9  # bytes/s, effective LPDDR2 streaming bandwidth (assumption)
 
 
-def _rate(fn, seconds: float, rounds: int = 5) -> float:
+def _rate(fn, seconds: float) -> tuple[float, float]:
+    """(1 / median latency, throughput) in calls per second, each call timed on its own for
+    ``seconds``. On a shared machine the throughput includes time-slicing with other processes;
+    most calls still run uninterrupted, so 1 / median latency is the uncontended rate."""
     for _ in range(20):
         fn()
-    t0 = time.perf_counter()
-    n = 0
-    while time.perf_counter() - t0 < 0.05:
+    lat = []
+    clock = time.perf_counter
+    t_end = clock() + seconds
+    t_start = clock()
+    while True:
+        t = clock()
         fn()
-        n += 1
-    per_round = max(10, int(n * seconds / rounds / 0.05))
-    rates = []
-    for _ in range(rounds):
-        t = time.perf_counter()
-        for _ in range(per_round):
-            fn()
-        rates.append(per_round / (time.perf_counter() - t))
-    return statistics.median(rates)
+        t2 = clock()
+        lat.append(t2 - t)
+        if t2 > t_end:
+            break
+    return 1.0 / statistics.median(lat), len(lat) / (clock() - t_start)
 
 
 def run(policies: list[str], seconds: float) -> list[dict]:
@@ -83,7 +86,7 @@ def run(policies: list[str], seconds: float) -> list[dict]:
             net = make_network(name)
             params = init_params(net, jax.random.key(0))
             pol = Policy.load(export_policy(name, params, cfg, Path(tmp) / name))
-            hz_np = _rate(lambda: pol.act(frames, goal, vel), seconds)
+            hz_np, thr_np = _rate(lambda: pol.act(frames, goal, vel), seconds)
 
             vmax, wmax = cfg.robot.v_max, cfg.robot.w_max
 
@@ -100,7 +103,7 @@ def run(policies: list[str], seconds: float) -> list[dict]:
                 return float(v), float(w)
 
             jax_act()
-            hz_jax = _rate(jax_act, seconds)
+            hz_jax, thr_jax = _rate(jax_act, seconds)
             # the two agree (sanity)
             vj, wj = jax_act()
             vn, wn = pol.act(frames, goal, vel)
@@ -109,18 +112,20 @@ def run(policies: list[str], seconds: float) -> list[dict]:
             wbytes = pol.weight_bytes()
             pi = {f"{g:g}": min(g * 1e9 / flops, PI3_BANDWIDTH / wbytes) for g in PI3_GFLOPS}
             rows.append({"policy": name, "params": param_count(params), "numpy_hz": hz_np,
-                         "jax_jit_hz": hz_jax, "flops_per_decision": flops, "weight_bytes": wbytes,
-                         "pi3_hz": pi})
+                         "numpy_hz_throughput": thr_np, "jax_jit_hz": hz_jax,
+                         "jax_jit_hz_throughput": thr_jax,
+                         "flops_per_decision": flops, "weight_bytes": wbytes, "pi3_hz": pi})
     return rows
 
 
 def table(rows: list[dict]) -> str:
     g = [f"{x:g}" for x in PI3_GFLOPS]
-    out = ["| policy | params | numpy Hz | JAX jit Hz | MFLOP/decision | weights MB | "
+    out = ["| policy | params | numpy Hz | (throughput) | JAX jit Hz | (throughput) | MFLOP/decision | weights MB | "
            f"Pi 3 Hz (est., {g[0]}-{g[1]} GFLOP/s) |",
-           "|---|---:|---:|---:|---:|---:|---:|"]
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        out.append(f"| {r['policy']} | {r['params']:,} | {r['numpy_hz']:,.0f} | {r['jax_jit_hz']:,.0f} | "
+        out.append(f"| {r['policy']} | {r['params']:,} | {r['numpy_hz']:,.0f} | {r['numpy_hz_throughput']:,.0f} | "
+                   f"{r['jax_jit_hz']:,.0f} | {r['jax_jit_hz_throughput']:,.0f} | "
                    f"{r['flops_per_decision'] / 1e6:.2f} | {r['weight_bytes'] / 1e6:.2f} | "
                    f"{r['pi3_hz'][g[0]]:,.0f}-{r['pi3_hz'][g[1]]:,.0f} |")
     return "\n".join(out)
@@ -136,14 +141,15 @@ def main(argv: list[str] | None = None) -> int:
 
     rows = run([p.strip() for p in args.policies.split(",") if p.strip()], args.seconds)
     print(table(rows))
-    print(f"\nbatch 1, one thread; {platform.processor() or platform.machine()}, numpy {np.__version__}, "
-          f"jax {jax.__version__}; Pi 3 estimate = min(GFLOP/s / FLOPs, "
-          f"{PI3_BANDWIDTH / 1e9:g} GB/s / weight bytes)")
+    print(f"\nbatch 1, one thread; {platform.machine()}, {os.cpu_count()} cpus, load average "
+          f"{os.getloadavg()[0]:.1f}; numpy {np.__version__}, jax {jax.__version__}; "
+          f"Pi 3 estimate = min(GFLOP/s / FLOPs, {PI3_BANDWIDTH / 1e9:g} GB/s / weight bytes)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
             "benchmark": "runtime_hz", "batch": 1, "threads": 1, "numpy": np.__version__,
             "jax": jax.__version__, "machine": platform.machine(), "cpu_count": os.cpu_count(),
+            "load_average_1min": os.getloadavg()[0],
             "pi3_assumption": {"gflops": list(PI3_GFLOPS), "bandwidth_bytes_per_s": PI3_BANDWIDTH},
             "rows": rows}, indent=2) + "\n")
         print(f"wrote {args.json}")
