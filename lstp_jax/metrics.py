@@ -1,0 +1,179 @@
+"""Evaluation metrics of SPEC §9: per agent-trial outcomes, SR / CR / TR / AS, Wilson intervals,
+and markdown tables in the layout of the paper's Tables I and II.
+
+A *trial* is one agent in one evaluation episode. Its outcome is
+
+* ``success``   it reached its goal within T_max steps without any collision before;
+* ``collision`` it collided first (a collision on the arrival step counts as a collision,
+  as the simulator does: ``arrived = ... & ~collided``);
+* ``trap``      neither within T_max (time-out).
+
+SR + CR + TR = 100 % exactly (every trial has exactly one outcome). AS is the mean number of
+steps of the successful trials (NaN when there are none). Rates carry 95 % Wilson score
+intervals (``wilson_interval``); AS carries the standard deviation of the successful steps.
+
+Records are plain dicts ``{"episode", "agent", "outcome", "steps"}`` so they go to JSON as they
+are. ``PAPER_TABLE1`` / ``PAPER_TABLE2`` hold the paper's rows (SPEC §9) so a table can be
+printed beside them (``markdown_table(..., paper=PAPER_TABLE1)``).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+SUCCESS, COLLISION, TRAP = "success", "collision", "trap"
+OUTCOMES = (SUCCESS, COLLISION, TRAP)
+
+Z95 = 1.959963984540054
+"""The two-sided 95 % standard normal quantile used by the Wilson intervals."""
+
+POLICY_LABELS = {"orca": "NH-ORCA", "cnn": "CNN policy", "gru": "GRU policy", "linear": "Linear policy",
+                 "lstp": "LSTP-Net"}
+"""Row names of the paper's tables per policy type."""
+
+PAPER_TABLE1: dict[str, dict[str, float]] = {
+    "NH-ORCA": {"SR": 79.20, "CR": 17.80, "TR": 3.00, "AS": 342.49},
+    "CNN policy": {"SR": 96.60, "CR": 0.90, "TR": 2.50, "AS": 337.05},
+    "GRU policy": {"SR": 95.7, "CR": 3.1, "TR": 1.2, "AS": 420.65},
+    "Linear policy": {"SR": 99.20, "CR": 0.70, "TR": 0.10, "AS": 355.68},
+    "LSTP-Net": {"SR": 98.20, "CR": 1.70, "TR": 0.10, "AS": 403.10},
+}
+"""Paper Table I: 1 agent, 30 obstacles, 8 x 8 m, 1000 trials (SR/CR/TR in %, AS in 60 Hz steps)."""
+
+PAPER_TABLE2: dict[str, dict[str, float]] = {
+    "NH-ORCA": {"SR": 77.26, "CR": 20.44, "TR": 2.30, "AS": 499.78},
+    "CNN policy": {"SR": 83.39, "CR": 14.93, "TR": 1.68, "AS": 486.49},
+    "GRU policy": {"SR": 87.10, "CR": 9.26, "TR": 3.64, "AS": 640.38},
+    "Linear policy": {"SR": 86.13, "CR": 13.86, "TR": 0.01, "AS": 463.20},
+    "LSTP-Net": {"SR": 92.97, "CR": 2.63, "TR": 4.40, "AS": 822.77},
+}
+"""Paper Table II: 10 agents, 35 obstacles, 10 x 10 m, 100 episodes x 10 agents."""
+
+PAPER_TABLES = {"table1": PAPER_TABLE1, "table2": PAPER_TABLE2}
+
+
+# ------------------------------------------------------------------------------------------
+# outcomes
+# ------------------------------------------------------------------------------------------
+def classify(arrival_step: int | None, collision_step: int | None, t_max: int) -> str:
+    """Outcome of one trial from the (1-based) step of its first arrival / first collision.
+
+    ``None`` (or a negative number) means the event never happened. Events after ``t_max`` do
+    not count. A collision on or before the arrival step makes it a collision.
+    """
+    a = arrival_step if arrival_step is not None and arrival_step >= 0 and arrival_step <= t_max else None
+    c = collision_step if collision_step is not None and collision_step >= 0 and collision_step <= t_max else None
+    if c is not None and (a is None or c <= a):
+        return COLLISION
+    if a is not None:
+        return SUCCESS
+    return TRAP
+
+
+def outcomes_from_flags(arrived: Any, collided: Any) -> np.ndarray:
+    """Vectorised outcome of trials that ended with the given flags (evaluation mode: an agent
+    freezes at its first event, so at most one flag is set; if both are, collision wins)."""
+    arrived = np.asarray(arrived, bool)
+    collided = np.asarray(collided, bool)
+    out = np.full(arrived.shape, TRAP, dtype=object)
+    out[arrived] = SUCCESS
+    out[collided] = COLLISION
+    return out
+
+
+def make_records(episodes: Sequence[int], arrived: Any, collided: Any, steps: Any) -> list[dict]:
+    """Per-trial records from (E, A) flag and step arrays of the episodes ``episodes`` (E,)."""
+    arrived, collided, steps = (np.asarray(x) for x in (arrived, collided, steps))
+    out = outcomes_from_flags(arrived, collided)
+    recs = []
+    for i, ep in enumerate(episodes):
+        for a in range(arrived.shape[1]):
+            recs.append({"episode": int(ep), "agent": int(a), "outcome": str(out[i, a]),
+                         "steps": int(steps[i, a])})
+    return recs
+
+
+# ------------------------------------------------------------------------------------------
+# statistics
+# ------------------------------------------------------------------------------------------
+def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """The Wilson score interval of a proportion k/n (fractions in [0, 1]); (nan, nan) if n = 0.
+
+    centre = (p + z²/2n) / (1 + z²/n), half-width = z / (1 + z²/n) · sqrt(p(1-p)/n + z²/4n²).
+    """
+    if n <= 0:
+        return (math.nan, math.nan)
+    if not 0 <= k <= n:
+        raise ValueError(f"wilson_interval: need 0 <= k <= n, got k={k}, n={n}")
+    p = k / n
+    z2 = z * z
+    den = 1.0 + z2 / n
+    centre = (p + z2 / (2 * n)) / den
+    half = z / den * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def summarize(records: Iterable[Mapping[str, Any]], z: float = Z95) -> dict[str, Any]:
+    """SR, CR, TR (percent) with Wilson intervals (``SR_ci`` = [lo, hi] percent), counts,
+    ``trials``, AS (mean steps of successes) and ``AS_std``."""
+    recs = list(records)
+    n = len(recs)
+    counts = {o: 0 for o in OUTCOMES}
+    succ_steps = []
+    for r in recs:
+        o = r["outcome"]
+        if o not in counts:
+            raise ValueError(f"unknown outcome {o!r} in record {dict(r)}; known: {OUTCOMES}")
+        counts[o] += 1
+        if o == SUCCESS:
+            succ_steps.append(float(r["steps"]))
+    out: dict[str, Any] = {"trials": n, "counts": counts}
+    for key, o in (("SR", SUCCESS), ("CR", COLLISION), ("TR", TRAP)):
+        k = counts[o]
+        out[key] = 100.0 * k / n if n else math.nan
+        lo, hi = wilson_interval(k, n, z)
+        out[f"{key}_ci"] = [100.0 * lo, 100.0 * hi]
+    out["AS"] = float(np.mean(succ_steps)) if succ_steps else math.nan
+    out["AS_std"] = float(np.std(succ_steps)) if succ_steps else math.nan
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# tables
+# ------------------------------------------------------------------------------------------
+def _fmt(v: float, nd: int = 2) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
+
+
+def _rate_cell(s: Mapping[str, Any], key: str, intervals: bool) -> str:
+    cell = _fmt(s.get(key))
+    ci = s.get(f"{key}_ci")
+    if intervals and ci is not None and not any(isinstance(c, float) and math.isnan(c) for c in ci):
+        cell += f" [{ci[0]:.1f}, {ci[1]:.1f}]"
+    return cell
+
+
+def markdown_table(summaries: Sequence[Mapping[str, Any]], title: str | None = None,
+                   paper: Mapping[str, Mapping[str, float]] | None = None, intervals: bool = True,
+                   notes: Sequence[str] = ()) -> str:
+    """One markdown table in the paper's layout: one row per policy, SR / CR / TR (percent, with
+    95 % Wilson intervals) and AS (steps). Each summary needs ``policy`` plus ``summarize``'s keys;
+    an optional ``trials`` column is shown. ``paper`` appends the paper's rows, marked
+    "(paper)", for the policies evaluated (all of them if none matches)."""
+    head = "| " + (title or "Policy") + " | SR % | CR % | TR % | AS | trials |"
+    lines = [head, "|---|---|---|---|---|---|"]
+    for s in summaries:
+        lines.append(f"| {s['policy']} | {_rate_cell(s, 'SR', intervals)} | {_rate_cell(s, 'CR', intervals)} | "
+                     f"{_rate_cell(s, 'TR', intervals)} | {_fmt(s.get('AS'))} | {s.get('trials', '')} |")
+    if paper:
+        names = [n for n in paper if any(str(s["policy"]).startswith(n) for s in summaries)] or list(paper)
+        for name in names:
+            p = paper[name]
+            lines.append(f"| {name} (paper) | {_fmt(p['SR'])} | {_fmt(p['CR'])} | {_fmt(p['TR'])} | "
+                         f"{_fmt(p['AS'])} | 1000 |")
+    out = "\n".join(lines)
+    if notes:
+        out += "\n\n" + "\n".join(f"{n}" for n in notes)
+    return out
