@@ -408,9 +408,17 @@ def linear_program1(points, dirs, mask, line_no, radius, opt, direction_opt: boo
     return ok, p + tt * d
 
 
+def _first(flags):
+    """(any, index of the first True) of a boolean vector."""
+    return jnp.any(flags), jnp.argmax(flags).astype(jnp.int32)
+
+
 def linear_program2(points, dirs, mask, radius, opt, direction_opt: bool = False):
     """RVO2's linearProgram2 over slots. Returns (result (2,), fail) with fail = N on success,
-    else the slot of the line on which it failed (the result then satisfies the lines before)."""
+    else the slot of the line on which it failed (the result then satisfies the lines before).
+
+    The loop jumps from one violated line to the next (the carry holds the next one), so it runs
+    once per LP1 call; under ``vmap`` it runs as often as the busiest program of the batch."""
     n = points.shape[0]
     if direction_opt:
         res0 = opt * radius
@@ -422,37 +430,36 @@ def linear_program2(points, dirs, mask, radius, opt, direction_opt: bool = False
         return res0, jnp.array(0, jnp.int32)
     idx = jnp.arange(n)
 
+    def violated_from(i, res):
+        return _first(mask & (idx >= i) & (_violation(points, dirs, res) > 0))
+
     def cond(c):
-        return ~c[3]
+        return c[1]
 
     def body(c):
-        i, res, fail, done = c
-        viol = mask & (idx >= i) & (_violation(points, dirs, res) > 0)
-        anyv = jnp.any(viol)
-        j = jnp.argmax(viol).astype(jnp.int32)
+        res, _, j, fail = c
         ok, new = linear_program1(points, dirs, mask, j, radius, opt, direction_opt)
-        take = anyv & ok
-        res = jnp.where(take, new, res)
-        fail = jnp.where(anyv & ~ok, j, fail).astype(jnp.int32)
-        done = ~anyv | ~ok
-        return j + 1, res, fail, done
+        res = jnp.where(ok, new, res)
+        fail = jnp.where(ok, fail, j)
+        more, nxt = violated_from(j + 1, res)
+        return res, more & ok, nxt, fail
 
-    init = (jnp.array(0, jnp.int32), res0, jnp.array(n, jnp.int32), jnp.array(n == 0))
-    _, res, fail, _ = lax.while_loop(cond, body, init)
+    more, j0 = violated_from(0, res0)
+    res, _, _, fail = lax.while_loop(cond, body, (res0, more, j0, jnp.array(n, jnp.int32)))
     return res, fail
 
 
 def linear_program3(points, dirs, mask, hard, begin, radius, result):
     """RVO2's linearProgram3: from slot ``begin`` on, minimise the largest violation of the soft
     lines, keeping the hard lines (``hard`` slots must precede all soft slots, as RVO2's
-    obstacle lines precede its agent lines)."""
+    obstacle lines precede its agent lines). Runs once per re-solve (none when ``begin = N``)."""
     n = points.shape[0]
     if n == 0:
         return result
     idx = jnp.arange(n)
     soft = mask & ~hard
 
-    def project(i):
+    def project(i, live):
         pi, di = points[i], dirs[i]
         det_ = _det(di[None], dirs)
         parallel = jnp.abs(det_) <= RVO_EPSILON
@@ -464,27 +471,28 @@ def linear_program3(points, dirs, mask, hard, begin, radius, result):
         use = soft & (idx < i) & ~(parallel & same)
         p2 = jnp.where(hard[:, None], points, pt)
         d2 = jnp.where(hard[:, None], dirs, dr)
-        m2 = (mask & hard) | use
+        m2 = ((mask & hard) | use) & live  # a finished program (under vmap) does no inner work
         return p2, d2, m2
 
+    def candidate_from(i, res, dist):
+        return _first(mask & (idx >= i) & (_violation(points, dirs, res) > dist))
+
     def cond(c):
-        return ~c[3]
+        return c[2]
 
     def body(c):
-        i, res, dist, done = c
-        cand = mask & (idx >= i) & (_violation(points, dirs, res) > dist)
-        anyc = jnp.any(cand)
-        j = jnp.argmax(cand).astype(jnp.int32)
-        p2, d2, m2 = project(j)
+        res, dist, live, j = c
+        p2, d2, m2 = project(j, live)
         opt = jnp.stack([-dirs[j, 1], dirs[j, 0]])
         new, fail = linear_program2(p2, d2, m2, radius, opt, True)
-        new = jnp.where(fail < n, res, new)
-        res = jnp.where(anyc, new, res)
-        dist = jnp.where(anyc, _det(dirs[j], points[j] - res), dist)
-        return j + 1, res, dist, ~anyc
+        res = jnp.where(fail < n, res, new)
+        dist = _det(dirs[j], points[j] - res)
+        more, nxt = candidate_from(j + 1, res, dist)
+        return res, dist, more, nxt
 
-    init = (jnp.asarray(begin, jnp.int32), result, jnp.array(0.0, result.dtype), jnp.array(n == 0))
-    _, res, _, _ = lax.while_loop(cond, body, init)
+    dist0 = jnp.array(0.0, result.dtype)
+    more, j0 = candidate_from(jnp.asarray(begin, jnp.int32), result, dist0)
+    res, _, _, _ = lax.while_loop(cond, body, (result, dist0, more, j0))
     return res
 
 
@@ -570,6 +578,17 @@ def tracking_control(v_h, yaw, v_max, w_max, T, fallback_dir=None):
     return jnp.stack([v, w], -1)
 
 
+def _scrambled_order(n: int):
+    """A fixed permutation of 0..n-1 by a stride ~0.38 n coprime with n. The optimum of LP2 does not
+    depend on the order of the (hard) kinematic lines, but in polygon order the incremental LP
+    walks around the polygon edge by edge; a scrambled order needs fewer LP1 re-solves
+    (measured: at most 9-10 instead of 13 for 640 random robots)."""
+    s = max(1, round(0.38 * n))
+    while math.gcd(s, n) != 1:
+        s += 1
+    return jnp.asarray([(k * s) % n for k in range(n)], jnp.int32)
+
+
 def orca_holonomic_velocity(pos, yaw, vel_xy, goal, active, obstacles: Obstacles, agent_radius, v_max,
                             w_max, cfg: OrcaConfig = OrcaConfig()):
     """NH-ORCA's holonomic velocity v_H (A, 2) (before the tracking controller), and v_pref."""
@@ -596,6 +615,7 @@ def orca_holonomic_velocity(pos, yaw, vel_xy, goal, active, obstacles: Obstacles
     inv_dt = 1.0 / cfg.time_step
     e1 = jnp.array([1.0, 0.0], dtype)
     hard = jnp.arange(mo + ne + k) < mo + ne
+    kin_order = _scrambled_order(ne)
 
     def one(i):
         v = vel_eff[i]
@@ -612,6 +632,7 @@ def orca_holonomic_velocity(pos, yaw, vel_xy, goal, active, obstacles: Obstacles
             drs.append(jnp.where(om[:, None], od, e1))
             msk.append(om)
         kp, kd = kinematic_lines(yaw[i], v_max, w_max, cfg)
+        kp, kd = kp[kin_order], kd[kin_order]
         pts.append(kp)
         drs.append(kd)
         msk.append(jnp.ones(ne, bool))

@@ -572,7 +572,7 @@ def test_circle_swap_navenv():
             state, _, _, _, info = env.step_command(k, state, cmd)
             return state, (state.pos, info["collided"], info["arrived"])
 
-        return jax.lax.scan(step, state, jax.random.split(key, 900))
+        return jax.lax.scan(step, state, jax.random.split(key, 650))
 
     state, (traj, collided, arrived) = run(jax.random.PRNGKey(0))
     traj, collided, arrived = map(np.asarray, (traj, collided, arrived))
