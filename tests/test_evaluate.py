@@ -1,0 +1,109 @@
+"""evaluate: a tiny trained run through the API and the CLI, NH-ORCA on a JSON scenario with a
+plot, clear errors for missing / broken checkpoints, determinism for a seed.
+
+Compile once per module: the API and CLI calls share shapes (same protocol, episodes, batch,
+chunk), so the CLI reuses the API's jitted functions (in-process ``main``).
+"""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from lstp_jax import evaluate as ev
+from lstp_jax.config import preset
+
+KW = dict(episodes=3, seed=3, max_steps=20, chunk=10, batch_agents=2)  # 2 slots, refilled once
+CLI = ["--protocol", "table1", "--episodes", "3", "--seed", "3", "--max-steps", "20", "--chunk", "10",
+       "--batch-agents", "2", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    from lstp_jax.ppo import PPOConfig
+    from lstp_jax.train import TrainConfig, train
+    out = tmp_path_factory.mktemp("tiny_run")
+    return train(TrainConfig(preset="single-5", curriculum=False, net_hidden=8, num_envs=2, max_steps=30,
+                             ppo=PPOConfig(rollout_len=8, minibatches=2, epochs=1), total_steps=16,
+                             progress=False, tensorboard=False, out=str(out)))
+
+
+@pytest.fixture(scope="module")
+def api_result(run_dir):
+    return ev.evaluate_policy(str(run_dir), "table1", **KW)
+
+
+def test_eval_config_world_rate_and_time_limit():
+    base = preset("single-5").override(robot={"dt": 1 / 40}, episode={"max_steps": 30})
+    c = ev.eval_config("table2", base)
+    assert c.world == preset("multi-10").world and c.episode.mode == "eval"
+    assert c.robot.dt == 1 / 40 and c.episode.max_steps == round(2500 / 60 * 40)  # same 41.7 s
+    assert ev.eval_config("table1").episode.max_steps == 2500
+    assert ev.eval_config("table1", max_steps=120).episode.max_steps == 120
+    with pytest.raises(ValueError, match="unknown protocol"):
+        ev.eval_config("table3")
+
+
+def test_api_summary_and_determinism(run_dir, api_result):
+    r = api_result
+    assert r["trials"] == 3 and r["protocol"] == "table1" and r["policy"].startswith("LSTP-Net")
+    assert r["SR"] + r["CR"] + r["TR"] == pytest.approx(100.0)
+    assert r["max_steps"] == 20 and r["env_config"]["world"]["num_obstacles"] == 30  # protocol world
+    assert r["env_config"]["episode"]["mode"] == "eval" and r["deterministic"]
+    assert [x["episode"] for x in r["records"]] == [0, 1, 2]
+    assert all(1 <= x["steps"] <= 20 for x in r["records"])
+    assert all(x["steps"] == 20 for x in r["records"] if x["outcome"] == "trap")
+    again = ev.evaluate_policy(str(run_dir), "table1", **KW)
+    assert again["records"] == r["records"]
+
+
+def test_cli_table_and_json(run_dir, api_result, tmp_path, capsys):
+    out = tmp_path / "res.json"
+    assert ev.main([str(run_dir)] + CLI + ["--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    assert lines[0].startswith("| Table I") and lines[0].endswith("| SR % | CR % | TR % | AS | trials |")
+    assert any(l.startswith("| LSTP-Net (") for l in lines) and "| LSTP-Net (paper) | 98.20 |" in text
+    doc = json.loads(out.read_text())
+    (res,) = doc["results"]
+    for k in ("policy", "protocol", "trials", "SR", "CR", "TR", "AS", "SR_ci", "CR_ci", "TR_ci", "records"):
+        assert k in res
+    assert res["records"] == api_result["records"] and res["trials"] == 3
+    assert res["SR"] + res["CR"] + res["TR"] == pytest.approx(100.0)
+
+
+def test_missing_checkpoint_exit_2(tmp_path, capsys):
+    missing = tmp_path / "no_such_run"
+    assert ev.main([str(missing)] + CLI) == 2
+    err = capsys.readouterr().err
+    assert str(missing) in err and "does not exist" in err
+    broken = tmp_path / "broken_run"
+    (broken / "checkpoints" / "step_000000001").mkdir(parents=True)
+    assert ev.main(["orca", str(broken)] + CLI) == 2  # fails before orca runs
+    err = capsys.readouterr().err
+    assert str(broken) in err and "no complete checkpoint" in err
+    # the real command's exit code
+    p = subprocess.run([sys.executable, "-m", "lstp_jax.evaluate", str(missing), "--protocol", "table2"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and str(missing) in p.stderr and p.stdout == ""
+
+
+def test_orca_scenario_swap_and_plot(tmp_path, capsys):
+    scen = tmp_path / "swap.json"
+    scen.write_text(json.dumps({
+        "arena": [8.0, 8.0],
+        "obstacles": [{"shape": "cube", "x": 0.0, "y": 3.0, "yaw": 0.3}],
+        "agents": [{"x": -2.0, "y": 0.0, "yaw": 0.0, "goal": [2.0, 0.0]},
+                   {"x": 2.0, "y": 0.0, "yaw": 3.14159, "goal": [-2.0, 0.0]}]}))
+    out, png = tmp_path / "swap.json.out", tmp_path / "swap.png"
+    assert ev.main(["orca", "--scenario", str(scen), "--max-steps", "600", "--json", str(out),
+                    "--plot", str(png), "--plot-episodes", "1", "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "| Scenario swap.json" in text and "| NH-ORCA | 100.00" in text
+    (res,) = json.loads(out.read_text())["results"]
+    assert res["protocol"] == "scenario:swap.json" and res["trials"] == 2 and res["SR"] == 100.0
+    assert all(100 < x["steps"] < 600 for x in res["records"])
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    import matplotlib.image
+    assert matplotlib.image.imread(png).shape[0] > 100
