@@ -51,6 +51,8 @@ class TrainConfig:
     """updates in the rolling success-rate window"""
     min_stage_updates: int = 20
     """updates a stage runs at least before it may advance"""
+    max_stage_updates: int = 0
+    """advance after this many updates in a stage even below --advance-sr (0: never force)"""
     total_steps: int = 245_760
     """agent-steps to train for (the default is a few minutes on a 2-core CPU)"""
     num_envs: int = 16
@@ -171,12 +173,13 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
           command: str | None = None) -> Path:
     """Train; returns the run folder. ``progress_fn(row)`` is called after every update."""
     if cfg.resume:
-        run = Path(cfg.resume)
-        if not (run / "config.json").is_file():
-            raise FileNotFoundError(f"--resume {str(run)!r}: no config.json there (not a run folder)")
-        saved = TrainConfig.from_dict(json.loads((run / "config.json").read_text())["train"])
-        cfg = dataclasses.replace(saved, resume=str(run), total_steps=cfg.total_steps,
-                                  progress=cfg.progress)
+        saved = load_saved_config(cfg.resume)
+        for k in ("policy", "net_hidden", "num_envs", "num_envs_multi", "stages", "ppo", "control_hz", "noise",
+                  "reward", "max_steps", "num_obstacles", "seed"):
+            if getattr(saved, k) != getattr(cfg, k):
+                raise ValueError(f"--resume {cfg.resume}: --{k.replace('_', '-')} = {getattr(cfg, k)!r} differs from "
+                                 f"the run's {getattr(saved, k)!r}; only schedule fields (total steps, curriculum "
+                                 f"thresholds, checkpointing, logging) may change on resume")
     cfg = cfg.validate()
     run = Path(cfg.out if not cfg.resume else cfg.resume)
     run.mkdir(parents=True, exist_ok=True)
@@ -252,7 +255,9 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
                 update += 1
                 stage_updates += 1
                 agent_steps += stage.steps_per_update
-                history.append((m["SR"] * m["episodes"], m["episodes"]))
+                # curriculum signal: arrivals / (arrivals + collisions); a scene re-draw at T_max
+                # cuts agent-episodes that did not fail, so truncations are left out here
+                history.append((m["SR"] * m["episodes"], (m["SR"] + m["CR"]) * m["episodes"]))
                 win = history[-cfg.advance_window:]
                 rolling = sum(a for a, _ in win) / max(1.0, sum(e for _, e in win))
                 row = dict(m, update=update, agent_steps=agent_steps, stage=stage_idx, rolling_SR=rolling,
@@ -270,10 +275,13 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
                                 sps=f"{row['steps_per_s']:.0f}", refresh=False)
             # curriculum
             win_eps = sum(e for _, e in history[-cfg.advance_window:])
-            if (cfg.curriculum and stage_idx + 1 < len(cfg.stages) and stage_updates >= cfg.min_stage_updates
-                    and len(history) >= cfg.advance_window and win_eps > 0 and rolling >= cfg.advance_sr):
+            ready = (stage_updates >= cfg.min_stage_updates and len(history) >= cfg.advance_window
+                     and win_eps > 0 and rolling >= cfg.advance_sr)
+            forced = cfg.max_stage_updates > 0 and stage_updates >= cfg.max_stage_updates
+            if cfg.curriculum and stage_idx + 1 < len(cfg.stages) and (ready or forced):
                 stage_idx += 1
-                msg = (f"curriculum: rolling SR {rolling:.3f} >= {cfg.advance_sr} -> stage {cfg.stages[stage_idx]} "
+                why = f">= {cfg.advance_sr}" if ready else f"< {cfg.advance_sr} but {stage_updates} updates (forced)"
+                msg = (f"curriculum: rolling SR {rolling:.3f} {why} -> stage {cfg.stages[stage_idx]} "
                        f"at update {update} ({agent_steps} agent-steps)")
                 (bar.write if bar is not None else print)(msg)
                 with open(run / "curriculum.log", "a") as f:
@@ -294,6 +302,14 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
         if tb is not None:
             tb.close()
     return run
+
+
+def load_saved_config(run: str | Path) -> TrainConfig:
+    """The TrainConfig a run folder was started with (for --resume)."""
+    p = Path(run) / "config.json"
+    if not p.is_file():
+        raise FileNotFoundError(f"--resume {str(run)!r}: no config.json there (not a run folder)")
+    return dataclasses.replace(TrainConfig.from_dict(json.loads(p.read_text())["train"]), resume=str(run))
 
 
 def _truncate_csv(path: Path, update: int) -> None:
@@ -327,10 +343,14 @@ def main(argv: list[str] | None = None) -> None:
         cfg = dataclasses.replace(TrainConfig(), **DEMO)
     else:
         cfg = tyro.cli(TrainConfig, args=argv, description=__doc__.split("\n\n")[0])
-    if cfg.resume and not any(a.startswith("--total-steps") or a.startswith("--total_steps") for a in argv):
-        saved = Path(cfg.resume) / "config.json"
-        if saved.is_file():
-            cfg = dataclasses.replace(cfg, total_steps=json.loads(saved.read_text())["train"]["total_steps"])
+    if cfg.resume:
+        # the run's saved config, with the flags given now on top of it
+        try:
+            saved = load_saved_config(cfg.resume)
+        except (FileNotFoundError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            raise SystemExit(2)
+        cfg = tyro.cli(TrainConfig, args=argv, default=saved, description=__doc__.split("\n\n")[0])
     try:
         run = train(cfg, command=" ".join(shlex.quote(a) for a in ["python", "-m", "lstp_jax.train"] + argv))
     except (ValueError, FileNotFoundError, ckpt_mod.CheckpointError, FloatingPointError) as e:

@@ -1,0 +1,142 @@
+"""Writes the analysis notebooks (outputs stripped) from the cell sources below.
+
+    python notebooks/make_notebooks.py
+
+Each notebook's first code cell is its parameter cell (tagged ``parameters``), so it runs
+headless with papermill-style parameters or with nbclient after replacing that cell.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import nbformat as nbf
+
+HERE = Path(__file__).parent
+
+
+def notebook(title: str, intro: str, params: str, cells: list[str]) -> nbf.NotebookNode:
+    nb = nbf.v4.new_notebook()
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nb.cells.append(nbf.v4.new_markdown_cell(f"# {title}\n\n{intro}"))
+    p = nbf.v4.new_code_cell(params)
+    p.metadata["tags"] = ["parameters"]
+    nb.cells.append(p)
+    for c in cells:
+        if c.startswith("## "):
+            nb.cells.append(nbf.v4.new_markdown_cell(c))
+        else:
+            nb.cells.append(nbf.v4.new_code_cell(c))
+    return nb
+
+
+TRAINING = notebook(
+    "Training curves",
+    "Reward, success/collision rates, entropy, KL and curriculum stage over agent-steps for one or "
+    "several run folders (the `metrics.csv` that `python -m lstp_jax.train` writes), and the "
+    "paper-style comparison of the HS and the conventional obstacle reward.",
+    '# parameters: run folders to compare (label -> folder), and which two compare the rewards\n'
+    'RUNS = {"lstp": "../checkpoints/lstp", "lstp-conventional": "../checkpoints/lstp-conventional"}\n'
+    'HS_VS_CONVENTIONAL = ("lstp", "lstp-conventional")\n'
+    'SMOOTH = 10  # updates in the moving average\n'
+    'OUT = None  # folder to save the figures in, or None',
+    [
+        "import csv, math\nfrom pathlib import Path\nimport matplotlib\nmatplotlib.use('Agg')\n"
+        "import matplotlib.pyplot as plt\nimport numpy as np\n\n"
+        "def read_metrics(folder):\n"
+        "    path = Path(folder) / 'metrics.csv'\n"
+        "    if not path.is_file():\n"
+        "        raise FileNotFoundError(f'{path} does not exist: is {folder!r} a run folder?')\n"
+        "    with open(path) as f:\n"
+        "        rows = list(csv.DictReader(f))\n"
+        "    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]} if rows else {}\n\n"
+        "def smooth(x, n):\n"
+        "    n = max(1, min(n, len(x)))\n"
+        "    return np.convolve(x, np.ones(n) / n, mode='valid') if len(x) else x\n\n"
+        "runs = {label: read_metrics(folder) for label, folder in RUNS.items() if (Path(folder) / 'metrics.csv').is_file()}\n"
+        "missing = sorted(set(RUNS) - set(runs))\n"
+        "print('runs:', {k: len(v.get('update', [])) for k, v in runs.items()}, 'missing:', missing)",
+        "## Curves",
+        "keys = [('return', 'episode return'), ('SR', 'success rate (finished agent-episodes)'),\n"
+        "        ('CR', 'collision rate'), ('entropy', 'policy entropy'), ('approx_kl', 'approx. KL'),\n"
+        "        ('stage', 'curriculum stage'), ('explained_variance', 'explained variance'),\n"
+        "        ('steps_per_s', 'agent-steps / s')]\n"
+        "fig, axes = plt.subplots(2, 4, figsize=(16, 7))\n"
+        "for ax, (k, title) in zip(axes.ravel(), keys):\n"
+        "    for label, m in runs.items():\n"
+        "        if k in m and len(m[k]):\n"
+        "            y = m[k] if k == 'stage' else smooth(m[k], SMOOTH)\n"
+        "            ax.plot(m['agent_steps'][len(m[k]) - len(y):], y, label=label)\n"
+        "    ax.set_title(title); ax.set_xlabel('agent-steps')\n"
+        "axes[0, 0].legend()\n"
+        "fig.tight_layout()\n"
+        "if OUT: Path(OUT).mkdir(parents=True, exist_ok=True); fig.savefig(Path(OUT) / 'training_curves.png', dpi=100)",
+        "## HS vs conventional obstacle reward (paper §III-B)",
+        "a, b = HS_VS_CONVENTIONAL\n"
+        "fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))\n"
+        "for ax, k in zip(axes, ('SR', 'CR')):\n"
+        "    for label in (a, b):\n"
+        "        if label in runs and len(runs[label].get(k, [])):\n"
+        "            m = runs[label]; y = smooth(m[k], SMOOTH)\n"
+        "            ax.plot(m['agent_steps'][len(m[k]) - len(y):], y, label=label)\n"
+        "    ax.set_title(k); ax.set_xlabel('agent-steps'); ax.legend()\n"
+        "fig.tight_layout()\n"
+        "summary = {label: {k: float(np.mean(m[k][-SMOOTH:])) for k in ('SR', 'CR', 'return') if k in m and len(m[k])}\n"
+        "           for label, m in runs.items()}\n"
+        "summary",
+    ])
+
+RESULTS = notebook(
+    "Results tables",
+    "The evaluation JSONs that `python -m lstp_jax.evaluate ... --json OUT` writes, as the paper's "
+    "tables (with 95 % Wilson intervals) and bar charts, beside the paper's numbers.",
+    '# parameters: evaluation JSON files, one or more per protocol\n'
+    'EVAL_JSONS = ["../docs/eval_table1.json", "../docs/eval_table2.json"]\n'
+    'OUT = None',
+    [
+        "import json\nfrom pathlib import Path\nimport matplotlib\nmatplotlib.use('Agg')\n"
+        "import matplotlib.pyplot as plt\nimport numpy as np\n"
+        "from lstp_jax import metrics\n\n"
+        "def summaries(path):\n"
+        "    d = json.loads(Path(path).read_text())\n"
+        "    rows = d if isinstance(d, list) else d.get('policies', d.get('results', [d]))\n"
+        "    return [r for r in rows if isinstance(r, dict) and 'SR' in r]\n\n"
+        "rows = [r for p in EVAL_JSONS if Path(p).is_file() for r in summaries(p)]\n"
+        "print(len(rows), 'policy rows from', [p for p in EVAL_JSONS if Path(p).is_file()])",
+        "## Tables beside the paper",
+        "paper = {'table1': metrics.PAPER_TABLE1, 'table2': metrics.PAPER_TABLE2}\n"
+        "for protocol in ('table1', 'table2'):\n"
+        "    ours = [r for r in rows if r.get('protocol') == protocol]\n"
+        "    print(f'### {protocol}\\n')\n"
+        "    print('| source | policy | trials | SR % | CR % | TR % | AS |')\n"
+        "    print('|---|---|---|---|---|---|---|')\n"
+        "    for r in ours:\n"
+        "        ci = lambda k: f\"{r[k]:.2f}\" + (f\" [{r[k + '_ci'][0]:.1f}, {r[k + '_ci'][1]:.1f}]\" if k + '_ci' in r else '')\n"
+        "        print(f\"| ours | {r['policy']} | {r['trials']} | {ci('SR')} | {ci('CR')} | {ci('TR')} | {r['AS']:.1f} |\")\n"
+        "    for name, p in paper[protocol].items():\n"
+        "        print(f\"| paper | {name} | 1000 | {p['SR']:.2f} | {p['CR']:.2f} | {p['TR']:.2f} | {p['AS']:.2f} |\")\n"
+        "    print()",
+        "## Bar charts",
+        "fig, axes = plt.subplots(1, 2, figsize=(12, 4))\n"
+        "for ax, protocol in zip(axes, ('table1', 'table2')):\n"
+        "    ours = [r for r in rows if r.get('protocol') == protocol]\n"
+        "    names = [f\"{r['policy']}\" for r in ours] + [f'paper {n}' for n in paper[protocol]]\n"
+        "    vals = np.array([[r['SR'], r['CR'], r['TR']] for r in ours] + [[p['SR'], p['CR'], p['TR']] for p in paper[protocol].values()])\n"
+        "    if len(vals):\n"
+        "        x = np.arange(len(names))\n"
+        "        for j, (k, c) in enumerate(zip(('SR', 'CR', 'TR'), ('tab:green', 'tab:red', 'tab:orange'))):\n"
+        "            ax.bar(x + (j - 1) * 0.27, vals[:, j], 0.27, label=k, color=c)\n"
+        "        ax.set_xticks(x, names, rotation=45, ha='right')\n"
+        "    ax.set_title(protocol); ax.set_ylabel('%'); ax.legend()\n"
+        "fig.tight_layout()\n"
+        "if OUT: Path(OUT).mkdir(parents=True, exist_ok=True); fig.savefig(Path(OUT) / 'results.png', dpi=100)",
+    ])
+
+
+def main() -> None:
+    for name, nb in (("training_curves", TRAINING), ("results_tables", RESULTS)):
+        nbf.write(nb, HERE / f"{name}.ipynb")
+        print("wrote", HERE / f"{name}.ipynb")
+
+
+if __name__ == "__main__":
+    main()
