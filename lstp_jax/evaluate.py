@@ -462,10 +462,15 @@ def table_notes(results: Sequence[dict], proto: Protocol) -> list[str]:
                          f"{hz:.4g} Hz steps ({r['AS_s']:.2f} s = {r['AS_60hz']:.1f} steps at {proto.hz:.0f} Hz).")
     if results:
         r0 = results[0]
-        det = "deterministic (Gaussian mean)" if r0["deterministic"] else "stochastic (sampled)"
+        nets = any(r["policy_type"] != "orca" for r in results)
+        det = ""
+        if nets:
+            det = (" learned policies act deterministically (Gaussian mean);" if r0["deterministic"]
+                   else " learned policies sample their actions (--stochastic);")
         notes.append(f"* {r0['protocol']}: {r0['episodes']} episodes x {r0['agents']} agent(s), "
-                     f"T_max = {r0['max_seconds']:.2f} s, {det} actions, seed {r0['seed']} "
-                     f"(eval key {r0['eval_key']}); intervals: 95 % Wilson.")
+                     f"T_max = {r0['max_seconds']:.2f} s ({r0['max_steps']} steps at {r0['control_hz']:.4g} Hz),"
+                     f"{det} seed {r0['seed']} (eval key {r0['eval_key']}); SR/CR/TR in % with 95 % Wilson "
+                     f"intervals, AS = mean steps of the successes.")
     return notes
 
 
