@@ -1,0 +1,524 @@
+"""``python -m pybullet_check.eval CKPT``: a checkpoint's SR / CR / TR / AS in PyBullet beside the surrogate.
+
+::
+
+    python -m pybullet_check.eval CKPT|orca [--protocol table1|table2] [--episodes N] [--seed S]
+        [--scenario PATH] [--max-steps N] [--json OUT] [--no-progress]
+
+Both simulators run the SAME scenes: episode e of seed S is the scene that
+``lstp_jax.evaluate`` draws for it (``episode_keys`` / ``sample_scenes``), or the ``--scenario``
+JSON file for every episode. The surrogate side is ``lstp_jax.evaluate.evaluate_policy``
+(when that module is missing, a NavEnv evaluation-mode loop here); the PyBullet side is
+``run_bullet_episode``: the scene rebuilt by ``pybullet_check.world.BulletWorld``, LiDAR by one
+``rayTestBatch`` per control step, and exactly the surrogate's observation / action path:
+
+* observation: the frame stack (``lstp_jax.sensor.fill_frames`` / ``push_frame``, the first scan
+  repeated at the start), goal features (``lstp_jax.sensor.goal_features`` of PyBullet's true
+  pose) and the measured (v, w) of the base velocity (forward speed along the heading, yaw rate);
+  the LiDAR noise of the checkpoint's config;
+* action: the deterministic Gaussian mean -> ``lstp_jax.dynamics.command_from_action`` -> clipped
+  (v, w) -> wheel targets (v -+ w L/2) / r under VELOCITY_CONTROL with the torque limit;
+  ``orca``: ``lstp_jax.orca.orca_command`` on PyBullet's true positions, yaws, base velocities,
+  goals and the exact obstacle footprints;
+* events, per agent, after every control step: collision = clearance (``lstp_jax.geometry.clearance``
+  of the true poses against the footprints and every other robot) below
+  ``reward.collision_distance`` (0.01 m) OR a PyBullet contact point with an obstacle or a robot;
+  success = within ``reward.arrival_radius`` of the goal and not collided; trap = still running
+  at T_max. A finished agent freezes (``BulletWorld.freeze``: wheel targets 0 + a fixed
+  constraint) and stays in the scene as a static disk; its frames stop updating, its velocity
+  feature is 0 -- as ``NavEnv`` in evaluation mode.
+
+Episodes: by default the number giving 200 agent-trials (table1: 200, table2: 20). The table
+reports both simulators' SR / CR / TR (95 % Wilson intervals) and AS, the gap (PyBullet minus
+surrogate) per metric, and the paired agreement (fraction of agent-trials with the same outcome
+in both; the outcome confusion matrix is in the JSON). A missing or broken checkpoint (or
+scenario file) is an error with exit code 2 before any work starts.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import shlex
+import sys
+import time
+from functools import partial
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lstp_jax import sensor
+from lstp_jax.config import Config, preset
+from lstp_jax.dynamics import command_from_action
+from lstp_jax.geometry import clearance
+from lstp_jax.types import Scene
+
+from .robot import RobotParams
+from .world import BulletWorld
+
+try:  # the surrogate's evaluation module (another developer's; optional)
+    from lstp_jax import evaluate as _lev
+    from lstp_jax import metrics as _metrics
+    _HAVE_EVALUATE = all(hasattr(_lev, n) for n in ("evaluate_policy", "eval_config", "episode_keys",
+                                                    "sample_scenes", "resolve_policy", "PROTOCOLS"))
+except Exception:  # pragma: no cover - depends on the tree
+    _lev = None
+    _metrics = None
+    _HAVE_EVALUATE = False
+
+OUTCOMES = ("success", "collision", "trap")
+DEFAULT_TRIALS = 200
+PROTOCOL_PRESETS = {"table1": "single-30", "table2": "multi-10"}
+EVAL_SEED_BASE = 10_000
+
+
+class EvalError(RuntimeError):
+    """A checkpoint, scenario or argument that cannot be used (exit code 2)."""
+
+
+# ------------------------------------------------------------------------------------------
+# policies and configs
+# ------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class Policy:
+    """What both simulators need of a policy."""
+
+    label: str
+    kind: str  # "orca" or a network type
+    config: Config | None  # training environment config (None: the protocol preset's)
+    params: Any = None
+    net: Any = None
+    path: str | None = None
+    spec: Any = None  # lstp_jax.evaluate.PolicySpec when available
+
+
+def load_policy(name: str) -> Policy:
+    """``orca`` or a run / checkpoint folder; raises EvalError naming the path."""
+    if name.lower() in ("orca", "nh-orca"):
+        spec = _lev.resolve_policy("orca") if _HAVE_EVALUATE else None
+        return Policy(label="NH-ORCA", kind="orca", config=None, spec=spec)
+    p = Path(name)
+    if not p.exists():
+        raise EvalError(f"checkpoint {name!r} does not exist")
+    from lstp_jax.checkpoint import CheckpointError, load
+    try:
+        lp = load(p)
+        net = lp.network()
+    except (CheckpointError, ValueError, TypeError) as e:
+        raise EvalError(f"cannot load checkpoint {name!r}: {e}") from None
+    spec = None
+    if _HAVE_EVALUATE:
+        try:
+            spec = _lev.resolve_policy(lp)
+        except Exception as e:  # pragma: no cover
+            raise EvalError(f"cannot load checkpoint {name!r}: {e}") from None
+    label = spec.label if spec is not None else f"{lp.policy} ({lp.path.name})"
+    return Policy(label=label, kind=lp.policy, config=lp.config, params=lp.params, net=net,
+                  path=str(lp.path), spec=spec)
+
+
+def eval_config(protocol: str, base: Config | None, max_steps: int | None) -> Config:
+    """The evaluation config: ``base``'s settings with the protocol's world, eval mode (as
+    ``lstp_jax.evaluate.eval_config``; T_max kept in seconds, ``max_steps`` counted at 60 Hz)."""
+    if _HAVE_EVALUATE:
+        return _lev.eval_config(protocol, base, max_steps)
+    ref = preset(PROTOCOL_PRESETS[protocol])
+    base = ref if base is None else base
+    seconds = (2500 if max_steps is None else int(max_steps)) / 60.0
+    steps = max(1, int(round(seconds / base.robot.dt)))
+    cfg = dataclasses.replace(base, name=ref.name, world=ref.world,
+                              episode=dataclasses.replace(base.episode, max_steps=steps))
+    return cfg.eval_mode().validate()
+
+
+def episode_scenes(cfg: Config, seed: int, episodes: int, scenario: str | None) -> list[Scene]:
+    """The scenes of episodes 0..episodes-1 (those ``lstp_jax.evaluate`` uses), unbatched."""
+    if scenario is not None:
+        from lstp_jax.scenario import load_scene
+        sc = load_scene(scenario, cfg)
+        return [sc] * episodes
+    if _HAVE_EVALUATE:
+        keys = _lev.episode_keys(seed, list(range(episodes)))
+        scenes, _ = _lev.sample_scenes(cfg, keys)
+        return [jax.tree.map(lambda x: x[i], scenes) for i in range(episodes)]
+    from lstp_jax.scenario import sample_scene
+    base = jax.random.PRNGKey(EVAL_SEED_BASE + seed)
+    out = []
+    for e in range(episodes):
+        k = jax.random.fold_in(base, e)
+        for att in range(32):
+            sc = sample_scene(jax.random.fold_in(jax.random.fold_in(k, 0), att), cfg)
+            if bool(sc.ok):
+                break
+        out.append(sc)
+    return out
+
+
+def make_bullet_actor(policy: Policy, cfg: Config) -> Callable:
+    """``act(frames (A,F,B), vel (A,2), pos, yaw, vxy, goal, active, obstacles) -> cmd (A, 2)``
+    physical (v, w), jitted; the goal features are ``lstp_jax.sensor.goal_features`` of (pos, yaw)."""
+    rb, gclip = cfg.robot, cfg.lidar.goal_clip
+    if policy.kind == "orca":
+        from lstp_jax.orca import OrcaConfig, orca_command
+        ocfg = OrcaConfig(time_step=rb.dt)
+        if policy.spec is not None and getattr(policy.spec, "orca", None) is not None:
+            ocfg = policy.spec.orca
+
+        @jax.jit
+        def act_orca(frames, vel, pos, yaw, vxy, goal, active, obstacles):
+            return orca_command(pos, yaw, vxy, goal, active, obstacles, rb.radius, rb.v_max, rb.w_max, ocfg)
+
+        return act_orca
+    net = policy.net
+    params = jax.device_put(policy.params)
+
+    @jax.jit
+    def act_net(frames, vel, pos, yaw, vxy, goal, active, obstacles):
+        state = jnp.concatenate([sensor.goal_features(pos, yaw, goal, gclip), vel], -1)
+        mean, _, _ = net.apply(params, frames, state)
+        return command_from_action(mean, rb.v_max, rb.w_max)
+
+    return act_net
+
+
+# ------------------------------------------------------------------------------------------
+# one PyBullet episode
+# ------------------------------------------------------------------------------------------
+@partial(jax.jit, static_argnums=2)
+def _clearance(pos, obstacles, radius):
+    c_obs, c_rob = clearance(pos, obstacles, radius)
+    return jnp.minimum(c_obs, c_rob)
+
+
+def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.random.Generator,
+                       params: RobotParams = RobotParams(), max_steps: int | None = None,
+                       record: bool = False, step_callback: Callable[[int], None] | None = None) -> dict:
+    """Run one evaluation episode in PyBullet; returns per-agent ``arrived``, ``collided``,
+    ``steps`` (A,) and, with ``record``, the trajectory ``path`` (T+1, A, 2)."""
+    t_max = cfg.episode.max_steps if max_steps is None else int(max_steps)
+    rb, rw, lid = cfg.robot, cfg.reward, cfg.lidar
+    world = BulletWorld(scene, cfg, params)
+    try:
+        a = world.num_agents
+        obstacles = scene.obstacles
+        goal = np.asarray(scene.goal, np.float64)
+        goal32 = goal.astype(np.float32)
+        f32 = lambda x: np.asarray(x, np.float32)
+        pos, yaw = world.poses()
+        z = world.scan(rng if lid.noise_std > 0 or lid.dropout > 0 else None, pos, yaw)
+        frames = np.repeat(z[:, None], lid.frames, axis=1)
+        vel = np.zeros((a, 2))
+        vxy = np.zeros((a, 2))
+        active = np.ones(a, bool)
+        arrived = np.zeros(a, bool)
+        collided = np.zeros(a, bool)
+        steps = np.zeros(a, np.int32)
+        path = [pos.copy()] if record else None
+        noisy = lid.noise_std > 0 or lid.dropout > 0
+        for t in range(t_max):
+            cmd = np.asarray(actor(f32(frames), f32(vel), f32(pos), f32(yaw), f32(vxy), goal32, active, obstacles),
+                             np.float64)
+            cmd = np.where(active[:, None], cmd, 0.0)
+            world.step(cmd)
+            pos, yaw = world.poses()
+            vxy_new, vel_new = world.velocities(yaw)
+            clr = np.asarray(_clearance(f32(pos), obstacles, rb.radius))
+            contact = world.in_contact()
+            hit = active & ((clr < rw.collision_distance) | contact)
+            dist = np.linalg.norm(goal - pos, axis=-1)
+            arr = active & (dist < rw.arrival_radius) & ~hit
+            steps = steps + active.astype(np.int32)
+            collided |= hit
+            arrived |= arr
+            z = world.scan(rng if noisy else None, pos, yaw)
+            frames = np.where(active[:, None, None], np.concatenate([frames[:, 1:], z[:, None]], 1), frames)
+            vel = np.where(active[:, None], vel_new, 0.0)
+            vxy = np.where(active[:, None], vxy_new, 0.0)
+            done_now = hit | arr
+            for i in np.nonzero(done_now)[0]:
+                world.freeze(int(i))
+            active = active & ~done_now
+            if record:
+                path.append(pos.copy())
+            if step_callback is not None:
+                step_callback(t)
+            if not active.any():
+                break
+        out = {"arrived": arrived, "collided": collided, "steps": steps}
+        if record:
+            out["path"] = np.stack(path)
+        return out
+    finally:
+        world.close()
+
+
+# ------------------------------------------------------------------------------------------
+# the surrogate side
+# ------------------------------------------------------------------------------------------
+def surrogate_results(policy: Policy, protocol: str, cfg: Config, scenes: list[Scene], seed: int,
+                      scenario: str | None, max_steps: int | None, progress: bool) -> dict:
+    """Per-trial (E, A) arrays of the surrogate on the same scenes."""
+    n = len(scenes)
+    if _HAVE_EVALUATE:
+        pol = policy.spec if policy.spec is not None else "orca"
+        r = _lev.evaluate_policy(pol, protocol, n, seed, max_steps=max_steps, scenario=scenario,
+                                 progress=progress, with_records=True)
+        a = r["agents"]
+        arrived = np.zeros((n, a), bool)
+        collided = np.zeros((n, a), bool)
+        steps = np.zeros((n, a), np.int32)
+        for rec in r["records"]:
+            e, i = rec["episode"], rec["agent"]
+            arrived[e, i] = rec["outcome"] == "success"
+            collided[e, i] = rec["outcome"] == "collision"
+            steps[e, i] = rec["steps"]
+        return {"arrived": arrived, "collided": collided, "steps": steps, "via": "lstp_jax.evaluate.evaluate_policy"}
+    return _surrogate_fallback(policy, cfg, scenes, seed)
+
+
+def _surrogate_fallback(policy: Policy, cfg: Config, scenes: list[Scene], seed: int) -> dict:  # pragma: no cover
+    """NavEnv in evaluation mode, one episode at a time (used when lstp_jax.evaluate is absent)."""
+    from lstp_jax.env import NavEnv
+    from lstp_jax.ppo import flat_inputs
+    env = NavEnv(cfg)
+    rb = cfg.robot
+    if policy.kind == "orca":
+        from lstp_jax.orca import OrcaConfig, orca_command
+        ocfg = OrcaConfig(time_step=rb.dt)
+
+        def act(state, obs):
+            vxy = state.vel[:, :1] * jnp.stack([jnp.cos(state.yaw), jnp.sin(state.yaw)], -1)
+            return orca_command(state.pos, state.yaw, vxy, state.goal, state.active, state.scene.obstacles,
+                                rb.radius, rb.v_max, rb.w_max, ocfg)
+    else:
+        def act(state, obs):
+            scans, st = flat_inputs(obs)
+            mean, _, _ = policy.net.apply(policy.params, scans, st)
+            return command_from_action(mean, rb.v_max, rb.w_max)
+
+    @jax.jit
+    def run(key, scene):
+        state, obs = env.reset_to(jax.random.fold_in(key, 1), scene)
+
+        def step(carry, t):
+            state, obs, arr, col = carry
+            state, obs, _, _, info = env.step_command(jax.random.fold_in(key, 2 + t), state, act(state, obs))
+            return (state, obs, arr | info["arrived"], col | info["collided"]), None
+
+        a = scene.start_pos.shape[0]
+        (state, _, arr, col), _ = jax.lax.scan(step, (state, obs, jnp.zeros(a, bool), jnp.zeros(a, bool)),
+                                               jnp.arange(cfg.episode.max_steps))
+        return arr, col, state.ep_steps
+
+    base = jax.random.PRNGKey(EVAL_SEED_BASE + seed)
+    res = [run(jax.random.fold_in(base, e), sc) for e, sc in enumerate(scenes)]
+    return {"arrived": np.stack([np.asarray(r[0]) for r in res]), "collided": np.stack([np.asarray(r[1]) for r in res]),
+            "steps": np.stack([np.asarray(r[2]) for r in res]), "via": "pybullet_check.eval NavEnv loop"}
+
+
+# ------------------------------------------------------------------------------------------
+# statistics and the table
+# ------------------------------------------------------------------------------------------
+def outcomes(arrived: np.ndarray, collided: np.ndarray) -> np.ndarray:
+    out = np.full(np.shape(arrived), "trap", dtype=object)
+    out[np.asarray(arrived, bool)] = "success"
+    out[np.asarray(collided, bool)] = "collision"
+    return out
+
+
+def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    if n <= 0:
+        return (math.nan, math.nan)
+    p = k / n
+    den = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / den
+    h = z / den * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def summarize(res: dict) -> dict:
+    out = outcomes(res["arrived"], res["collided"]).ravel()
+    steps = np.asarray(res["steps"]).ravel()
+    n = len(out)
+    s: dict[str, Any] = {"trials": n}
+    for key, o in (("SR", "success"), ("CR", "collision"), ("TR", "trap")):
+        k = int((out == o).sum())
+        s[key] = 100.0 * k / n
+        lo, hi = wilson(k, n)
+        s[key + "_ci"] = [100 * lo, 100 * hi]
+    succ = steps[out == "success"]
+    s["AS"] = float(succ.mean()) if len(succ) else math.nan
+    return s
+
+
+def compare(sur: dict, bul: dict) -> dict:
+    """Gaps (PyBullet - surrogate), paired agreement and the outcome confusion matrix."""
+    ss, sb = summarize(sur), summarize(bul)
+    gap = {k: sb[k] - ss[k] for k in ("SR", "CR", "TR", "AS")}
+    o_s = outcomes(sur["arrived"], sur["collided"]).ravel()
+    o_b = outcomes(bul["arrived"], bul["collided"]).ravel()
+    conf = {a: {b: int(((o_s == a) & (o_b == b)).sum()) for b in OUTCOMES} for a in OUTCOMES}
+    both = (o_s == "success") & (o_b == "success")
+    st_s = np.asarray(sur["steps"]).ravel()[both]
+    st_b = np.asarray(bul["steps"]).ravel()[both]
+    return {"surrogate": ss, "pybullet": sb, "gap": gap, "agreement": float((o_s == o_b).mean()),
+            "confusion_surrogate_rows_pybullet_cols": conf,
+            "paired_success_steps_gap": float((st_b - st_s).mean()) if both.any() else math.nan}
+
+
+def _f(v: float, nd: int = 2) -> str:
+    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
+
+
+def markdown(cmp: dict, title: str) -> str:
+    ss, sb, g = cmp["surrogate"], cmp["pybullet"], cmp["gap"]
+    lines = [f"### {title}", "", "| metric | surrogate | PyBullet | gap (PyBullet − surrogate) |", "|---|---|---|---|"]
+    for k in ("SR", "CR", "TR"):
+        lines.append(f"| {k} % | {_f(ss[k])} [{ss[k + '_ci'][0]:.1f}, {ss[k + '_ci'][1]:.1f}] | "
+                     f"{_f(sb[k])} [{sb[k + '_ci'][0]:.1f}, {sb[k + '_ci'][1]:.1f}] | {g[k]:+.2f} |")
+    as_gap = "–" if math.isnan(g["AS"]) else f"{g['AS']:+.2f}"
+    lines.append(f"| AS (steps) | {_f(ss['AS'])} | {_f(sb['AS'])} | {as_gap} |")
+    lines.append("")
+    lines.append(f"{ss['trials']} agent-trials per simulator on the same scenes; paired outcome agreement "
+                 f"{100 * cmp['agreement']:.1f} %; intervals: 95 % Wilson.")
+    c = cmp["confusion_surrogate_rows_pybullet_cols"]
+    lines += ["", "| surrogate \\ PyBullet | success | collision | trap |", "|---|---|---|---|"]
+    for a in OUTCOMES:
+        lines.append(f"| {a} | " + " | ".join(str(c[a][b]) for b in OUTCOMES) + " |")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------
+# the command
+# ------------------------------------------------------------------------------------------
+def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = None, seed: int = 0,
+             scenario: str | None = None, max_steps: int | None = None, progress: bool = True,
+             robot: RobotParams = RobotParams(), policy: Policy | None = None) -> dict:
+    """Both simulators on the same scenes; returns the comparison dict (see ``compare``)."""
+    policy = load_policy(policy_name) if policy is None else policy
+    cfg = eval_config(protocol, policy.config, max_steps)
+    if scenario is not None:
+        from lstp_jax.scenario import ScenarioError, load_scene
+        try:
+            sc0 = load_scene(scenario, cfg)
+        except ScenarioError as e:
+            raise EvalError(str(e)) from None
+        cfg = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, num_agents=int(sc0.start_pos.shape[0])))
+    a = cfg.world.num_agents
+    if episodes is None:
+        episodes = 1 if scenario is not None else max(1, DEFAULT_TRIALS // a)
+    t0 = time.time()
+    scenes = episode_scenes(cfg, seed, episodes, scenario)
+    sur = surrogate_results(policy, protocol, cfg, scenes, seed, scenario, max_steps, progress)
+    t_sur = time.time() - t0
+    actor = make_bullet_actor(policy, cfg)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=episodes * a, unit="trial", desc=f"PyBullet {policy.label}", dynamic_ncols=True)
+    t1 = time.time()
+    bul = {"arrived": np.zeros((episodes, a), bool), "collided": np.zeros((episodes, a), bool),
+           "steps": np.zeros((episodes, a), np.int32)}
+    bullet_steps = 0
+    try:
+        for e, sc in enumerate(scenes):
+            rng = np.random.default_rng([EVAL_SEED_BASE + seed, e])
+            r = run_bullet_episode(sc, cfg, actor, rng, robot)
+            for k in ("arrived", "collided", "steps"):
+                bul[k][e] = r[k]
+            bullet_steps += int(r["steps"].max())
+            if bar is not None:
+                bar.update(a)
+                s = summarize({k: bul[k][: e + 1] for k in bul})
+                bar.set_postfix(SR=f"{s['SR']:.1f}", CR=f"{s['CR']:.1f}", refresh=False)
+    finally:
+        if bar is not None:
+            bar.close()
+    t_bul = time.time() - t1
+    cmp = compare(sur, bul)
+    cmp.update({
+        "policy": policy.label, "policy_type": policy.kind, "path": policy.path, "protocol": protocol,
+        "scenario": scenario, "episodes": episodes, "agents": a, "seed": seed,
+        "max_steps": cfg.episode.max_steps, "control_hz": 1.0 / cfg.robot.dt,
+        "surrogate_via": sur["via"], "wall_s": {"surrogate": t_sur, "pybullet": t_bul},
+        "pybullet_control_steps": bullet_steps, "robot": robot.to_dict(),
+        "records": [{"episode": e, "agent": i,
+                     "surrogate": str(outcomes(sur["arrived"], sur["collided"])[e, i]),
+                     "surrogate_steps": int(sur["steps"][e, i]),
+                     "pybullet": str(outcomes(bul["arrived"], bul["collided"])[e, i]),
+                     "pybullet_steps": int(bul["steps"][e, i])}
+                    for e in range(episodes) for i in range(a)],
+    })
+    return cmp
+
+
+def _finite(o):
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    if isinstance(o, (np.floating,)):
+        return _finite(float(o))
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    return o
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m pybullet_check.eval", description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkpoint", metavar="CKPT", help="run folder, checkpoint folder, or 'orca'")
+    ap.add_argument("--protocol", choices=sorted(PROTOCOL_PRESETS), default="table2")
+    ap.add_argument("--episodes", type=int, default=None,
+                    help=f"episodes (default: {DEFAULT_TRIALS} agent-trials: table1 {DEFAULT_TRIALS}, "
+                         f"table2 {DEFAULT_TRIALS // 10}; with --scenario 1)")
+    ap.add_argument("--seed", type=int, default=0, help="evaluation seed (the scenes of lstp_jax.evaluate)")
+    ap.add_argument("--scenario", default=None, help="a scenario JSON file used for every episode")
+    ap.add_argument("--max-steps", type=int, default=None, help="T_max in 60 Hz steps (default 2500)")
+    ap.add_argument("--json", default=None, help="write the comparison and per-trial records here")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+
+    def fail(msg: str) -> int:
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
+
+    if args.episodes is not None and args.episodes < 1:
+        return fail(f"--episodes {args.episodes} is invalid; allowed: >= 1")
+    if args.max_steps is not None and args.max_steps < 1:
+        return fail(f"--max-steps {args.max_steps} is invalid; allowed: >= 1")
+    if args.scenario is not None and not Path(args.scenario).is_file():
+        return fail(f"scenario file {args.scenario!r} does not exist")
+    if args.json and not Path(args.json).absolute().parent.is_dir():
+        return fail(f"output folder of {args.json!r} does not exist")
+    try:
+        policy = load_policy(args.checkpoint)
+        if args.scenario is not None:  # validate the file before any work
+            from lstp_jax.scenario import ScenarioError, load_scene
+            try:
+                load_scene(args.scenario, eval_config(args.protocol, policy.config, args.max_steps))
+            except ScenarioError as e:
+                raise EvalError(str(e)) from None
+        cmp = evaluate(args.checkpoint, args.protocol, args.episodes, args.seed, args.scenario, args.max_steps,
+                       progress=not args.no_progress, policy=policy)
+    except EvalError as e:
+        return fail(str(e))
+    where = f"scenario {Path(args.scenario).name}" if args.scenario else f"{args.protocol} scenes (seed {args.seed})"
+    print(markdown(cmp, f"{cmp['policy']}: PyBullet vs surrogate, {where}"))
+    print(f"\nsurrogate via {cmp['surrogate_via']}; wall time surrogate {cmp['wall_s']['surrogate']:.1f} s, "
+          f"PyBullet {cmp['wall_s']['pybullet']:.1f} s")
+    if args.json:
+        cmp["command"] = " ".join(shlex.quote(a) for a in ["python", "-m", "pybullet_check.eval"] +
+                                  list(argv if argv is not None else sys.argv[1:]))
+        Path(args.json).write_text(json.dumps(_finite(cmp), indent=1, default=str, allow_nan=False))
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,263 @@
+"""The PyBullet validator (pybullet_check): scene and scan parity, motion, freezing, the commands."""
+from __future__ import annotations
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+pb = pytest.importorskip("pybullet")
+
+from lstp_jax import sensor  # noqa: E402
+from lstp_jax.config import SHAPES, preset  # noqa: E402
+from lstp_jax.geometry import footprint_sdf, ray_obstacles  # noqa: E402
+from lstp_jax.scenario import sample_scene, scene_from_dict  # noqa: E402
+from pybullet_check import fidelity  # noqa: E402
+from pybullet_check.robot import RobotParams  # noqa: E402
+from pybullet_check.world import BulletWorld, SceneArrays  # noqa: E402
+
+CFG10 = preset("multi-10").without_noise()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _cache_small_compiles():
+    """Persist even sub-second compilations while this module runs: the tiny training run and the
+    evaluators dispatch hundreds of small ops eagerly, and caching them makes re-runs ~3x faster."""
+    old = jax.config.jax_persistent_cache_min_compile_time_secs
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    yield
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", old)
+
+
+@jax.jit
+def _sur_scan(pos, yaw, obstacles):
+    return sensor.scan(jax.random.PRNGKey(0), pos, yaw, obstacles, CFG10.lidar, CFG10.robot.radius)
+
+
+def _separated_poses(scene, rng, n, sep=0.5):
+    pool = np.asarray(scene.pool)[np.asarray(scene.pool_valid)]
+    out = []
+    for i in rng.permutation(len(pool)):
+        if all(np.linalg.norm(pool[i] - q) >= sep for q in out):
+            out.append(pool[i])
+        if len(out) == n:
+            break
+    assert len(out) == n
+    return np.asarray(out), rng.uniform(-math.pi, math.pi, n)
+
+
+@pytest.fixture(scope="module")
+def scene10():
+    return sample_scene(jax.random.PRNGKey(3), CFG10)
+
+
+@pytest.fixture(scope="module")
+def world10(scene10):
+    w = BulletWorld(scene10, CFG10)
+    yield w
+    w.close()
+
+
+# ------------------------------------------------------------------------------------------
+# scene parity
+# ------------------------------------------------------------------------------------------
+def test_scene_parity_bodies_poses_and_aabbs(scene10, world10):
+    w, s = world10, SceneArrays.from_scene(scene10)
+    assert len(w.obstacle_ids) == int(np.asarray(scene10.obstacles.valid).sum()) == len(s.shape)
+    zl = RobotParams().lidar_height
+    for k, b in enumerate(w.obstacle_ids):
+        lo, hi = pb.getAABB(b, physicsClientId=w.cid)
+        c, sn = abs(math.cos(s.yaw[k])), abs(math.sin(s.yaw[k]))
+        hx, hy = s.half[k]
+        r = s.radius[k]
+        ext = np.array([c * hx + sn * hy + r, sn * hx + c * hy + r])  # footprint's world AABB half-size
+        over_hi = np.array(hi[:2]) - s.pos[k] - ext
+        over_lo = s.pos[k] - np.array(lo[:2]) - ext
+        assert (over_hi > -1e-4).all() and (over_lo > -1e-4).all(), (SHAPES[s.shape[k]], over_hi, over_lo)
+        if SHAPES[s.shape[k]] in ("sphere", "cube"):  # exact AABBs
+            np.testing.assert_allclose(over_hi, 0, atol=1e-4)
+            np.testing.assert_allclose(over_lo, 0, atol=1e-4)
+        assert lo[2] < zl < hi[2]  # the scan plane cuts every obstacle
+        (_, _, z), _ = pb.getBasePositionAndOrientation(b, physicsClientId=w.cid)
+        if SHAPES[s.shape[k]] in ("sphere", "capsule"):  # widest section in the scan plane
+            assert abs(z - zl) < 1e-9
+        else:
+            assert abs(lo[2]) < 2e-3  # standing on the ground
+    pos, yaw = w.poses()
+    np.testing.assert_allclose(pos, np.asarray(scene10.start_pos), atol=1e-5)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (yaw - np.asarray(scene10.start_yaw)))), 0, atol=1e-5)
+    np.testing.assert_allclose(w.heights(), RobotParams().wheel_radius, atol=1e-3)
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_footprint_by_rays(shape):
+    """Rays from a ring around one obstacle hit its 2D footprint where lstp_jax says (< 2 mm)."""
+    yaw = 0.7
+    d = {"obstacles": [{"shape": shape, "x": 0.0, "y": 0.0, "yaw": yaw}], "agents": [{"x": 3.0, "y": 3.0, "goal": [-3, -3]}]}
+    scene = scene_from_dict(d, CFG10)
+    w = BulletWorld(scene, CFG10, settle_steps=0)
+    try:
+        ang = np.linspace(0, 2 * np.pi, 72, endpoint=False)
+        origin = 2.5 * np.stack([np.cos(ang), np.sin(ang)], -1)
+        dirs = -np.stack([np.cos(ang + 0.05), np.sin(ang + 0.05)], -1)
+        zl = RobotParams().lidar_height
+        p0 = np.concatenate([origin, np.full((72, 1), zl)], 1)
+        p1 = np.concatenate([origin + 5.0 * dirs, np.full((72, 1), zl)], 1)
+        res = pb.rayTestBatch(p0.tolist(), p1.tolist(), physicsClientId=w.cid)
+        t_pb = np.array([r[2] * 5.0 if r[0] >= 0 else np.inf for r in res])
+        t_ref = np.array([float(ray_obstacles(jnp.asarray(o, jnp.float32), jnp.asarray(u[None], jnp.float32),
+                                              scene.obstacles)[0]) for o, u in zip(origin, dirs)])
+        assert np.isfinite(t_pb).all()
+        np.testing.assert_allclose(t_pb, t_ref, atol=2e-3)
+    finally:
+        w.close()
+
+
+# ------------------------------------------------------------------------------------------
+# scan parity
+# ------------------------------------------------------------------------------------------
+def test_scan_parity_random_poses(scene10, world10):
+    rng = np.random.default_rng(0)
+    errs = []
+    for _ in range(3):
+        pos, yaw = _separated_poses(scene10, rng, 10)
+        world10.place(pos, yaw)
+        zb = world10.scan()
+        zs = np.asarray(_sur_scan(jnp.asarray(pos, jnp.float32), jnp.asarray(yaw, jnp.float32), scene10.obstacles))
+        errs.append(np.abs(zb - zs).ravel())
+    e = np.concatenate(errs)
+    assert (e <= 0.01).mean() >= 0.99, (e <= 0.01).mean()
+    assert np.median(e) < 1e-3
+
+
+def test_robots_see_each_other_not_themselves():
+    d = {"obstacles": [], "agents": [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [5, 0]},
+                                     {"x": 1.0, "y": 0.0, "yaw": math.pi, "goal": [-5, 0]}]}
+    cfg = CFG10
+    scene = scene_from_dict(d, cfg)
+    with BulletWorld(scene, cfg) as w:
+        z = w.scan()
+        mid = cfg.lidar.beam_count // 2  # beams 64/65 straddle the heading
+        assert np.all(np.abs(z[:, mid] - (1.0 - cfg.robot.radius)) < 5e-3)
+        assert z[0, 0] == cfg.lidar.max_range and z[0, -1] == cfg.lidar.max_range  # nothing else (own body unseen)
+        noisy = w.lidar.noisy(z, np.random.default_rng(0))
+        assert np.all(np.abs(noisy - z) <= preset("multi-10").lidar.noise_clip + 1e-12) or cfg.lidar.noise_std == 0
+
+
+# ------------------------------------------------------------------------------------------
+# motion
+# ------------------------------------------------------------------------------------------
+def test_drive_straight_and_turn_in_place():
+    cfg = preset("single-5").without_noise()
+    dt = cfg.robot.dt
+    cmds = fidelity.straight(2.0, dt)
+    b = fidelity.bullet_rollout(cmds, cfg)["pose"]
+    s = fidelity.surrogate_rollout(cmds, cfg)[0]
+    assert abs(b[-1, 0] - s[-1, 0]) < 0.02 and b[-1, 0] > 1.9  # ~2 m minus the acceleration ramp
+    assert abs(b[-1, 1]) < 1e-3 and abs(b[-1, 2]) < math.radians(0.1)
+    cmds = fidelity.rotate(2.0, dt)
+    b = fidelity.bullet_rollout(cmds, cfg)["pose"]
+    s = fidelity.surrogate_rollout(cmds, cfg)[0]
+    assert np.linalg.norm(b[-1, :2]) < 5e-3  # turns on the spot
+    turned = np.unwrap(b[:, 2])[-1]
+    # PyBullet's motor ramps within each step: a constant lag of ~3/8 step of the yaw rate (~1.1 deg)
+    assert abs(turned - np.unwrap(s[:, 2])[-1]) < math.radians(1.5) and turned > 2 * math.pi * 0.97
+
+
+def test_surrogate_rollout_is_navenv():
+    """fidelity.surrogate_rollout == NavEnv.step_command in an empty scene (noise off)."""
+    from lstp_jax.env import NavEnv
+    cfg = preset("single-5").without_noise()
+    cfg = cfg.override(episode={"max_steps": 10_000}).eval_mode()
+    scene = scene_from_dict({"obstacles": [], "agents": [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [900.0, 0.0]}]}, cfg)
+    env = NavEnv(cfg, scene)
+    cmds = fidelity.random_commands(1.0, cfg.robot.dt, np.random.default_rng(1))
+    state, _ = env.reset_to(jax.random.PRNGKey(0), scene)
+    step = jax.jit(env.step_command)
+    poses = []
+    for c in cmds:
+        state, *_ = step(jax.random.PRNGKey(1), state, jnp.asarray(c[None], jnp.float32))
+        poses.append([float(state.pos[0, 0]), float(state.pos[0, 1]), float(state.yaw[0])])
+    s = fidelity.surrogate_rollout(cmds, cfg)[0, 1:]
+    np.testing.assert_allclose(np.asarray(poses), s, atol=1e-5)
+
+
+def test_collision_and_freeze():
+    """Driving into an upright cylinder (a mesh prism) stops at it and is detected; a frozen
+    robot stays put."""
+    cfg = preset("single-5").without_noise()
+    d = {"obstacles": [{"shape": "cylinder", "x": 1.2, "y": 0.0, "yaw": 0.0}],
+         "agents": [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [3, 0]}, {"x": 0.0, "y": 2.0, "yaw": 0.0, "goal": [3, 2]}]}
+    scene = scene_from_dict(d, cfg)
+    with BulletWorld(scene, cfg) as w:
+        w.freeze(1)
+        touched = False
+        for _ in range(90):
+            w.step(np.array([[1.0, 0.0], [1.0, 0.0]]))
+            touched |= bool(w.in_contact()[0])
+        pos, _ = w.poses()
+        assert touched
+        assert 1.2 - 0.5 - 0.18 - 0.02 < pos[0, 0] < 1.2 - 0.5 - 0.18 + 0.005  # stopped at the surface
+        np.testing.assert_allclose(pos[1], [0.0, 2.0], atol=1e-4)  # frozen
+
+
+def test_calibrated_config():
+    from pybullet_check.calibrate import CALIBRATION_FILE, calibrated_config, load_calibration
+    if not CALIBRATION_FILE.is_file():
+        pytest.skip("no calibrated.json (run python -m pybullet_check.calibrate)")
+    base = preset("multi-10")
+    cal = calibrated_config(base)
+    d = load_calibration()
+    assert cal.dynamics.wheel_accel_max == pytest.approx(d["dynamics"]["wheel_accel_max"])
+    assert cal.world == base.world and cal.lidar == base.lidar and cal.robot == base.robot
+    assert d["after"]["calibrated"]["mean_final_pos_err_m"] <= 0.05
+
+
+# ------------------------------------------------------------------------------------------
+# the commands
+# ------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def tiny_ckpt(tmp_path_factory):
+    from lstp_jax.ppo import PPOConfig
+    from lstp_jax.train import TrainConfig, train
+    out = tmp_path_factory.mktemp("tiny_run")
+    train(TrainConfig(preset="single-5", curriculum=False, net_hidden=8, num_envs=2, max_steps=30,
+                      ppo=PPOConfig(rollout_len=8, minibatches=2, epochs=1), total_steps=16, progress=False,
+                      tensorboard=False, out=str(out)))
+    return out
+
+
+def test_eval_command_one_episode(tiny_ckpt, tmp_path, capsys):
+    from pybullet_check.eval import main
+    out = tmp_path / "ev.json"
+    rc = main([str(tiny_ckpt), "--protocol", "table1", "--episodes", "1", "--max-steps", "30", "--json", str(out),
+               "--no-progress"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "PyBullet" in text and "SR %" in text and "gap" in text
+    doc = json.loads(out.read_text())
+    assert doc["surrogate"]["trials"] == doc["pybullet"]["trials"] == 1
+    assert set(doc["gap"]) == {"SR", "CR", "TR", "AS"}
+    assert doc["records"][0]["pybullet"] in ("success", "collision", "trap")
+    assert doc["max_steps"] == 30
+
+
+def test_eval_missing_checkpoint_exits_2(tmp_path, capsys):
+    from pybullet_check.eval import main
+    assert main([str(tmp_path / "nope"), "--no-progress"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_fidelity_command_short(tmp_path, capsys):
+    out = tmp_path / "fid"
+    js = tmp_path / "fid.json"
+    assert fidelity.main(["--seconds", "0.5", "--random", "1", "--noise-seeds", "2", "--out", str(out),
+                          "--json", str(js), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "straight" in text and "random" in text
+    doc = json.loads(js.read_text())
+    assert doc["models"]["default"]["summary"]["straight"]["pos_err_m"][0] < 0.02
+    assert (out / "fidelity.png").stat().st_size > 10_000
