@@ -507,6 +507,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     proto = PROTOCOLS[args.protocol]
+    code = code_version()  # before any work: the sources as this process imported them
     if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # reuse compilations across commands
         jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "lstp_jax_jit"))
 
@@ -566,10 +567,35 @@ def main(argv: Sequence[str] | None = None) -> int:
                        list(argv if argv is not None else sys.argv[1:]))
         flat = [{k: v for k, v in r.items() if k not in ("trajectories", "_config")}
                 for _, results in all_results for r in results]
-        doc = {"protocol": proto.name, "scenario": args.scenario, "command": cmd, "results": flat}
+        doc = {"protocol": proto.name, "scenario": args.scenario, "command": cmd, "code": code,
+               "results": flat}
         Path(args.json).write_text(json.dumps(_finite(doc), indent=1, default=_json_default, allow_nan=False))
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
+
+
+def code_version() -> dict:
+    """The git commit of the package, its uncommitted files, and hashes of the source files
+    that decide the numbers (as they were imported by this process)."""
+    import hashlib
+    import subprocess
+    from . import env as env_mod, geometry, orca
+    root = Path(__file__).resolve().parents[1]
+    out: dict[str, Any] = {}
+    try:
+        out["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                       timeout=10).stdout.strip() or None
+        st = subprocess.run(["git", "status", "--porcelain", "--", "lstp_jax"], cwd=root, capture_output=True,
+                            text=True, timeout=10).stdout
+        out["dirty"] = sorted(line[3:] for line in st.splitlines() if line.strip())
+    except (OSError, subprocess.SubprocessError):
+        out["commit"], out["dirty"] = None, None
+    for m in (orca, env_mod, geometry):
+        try:
+            out[f"{m.__name__.split('.')[-1]}_sha256"] = hashlib.sha256(Path(m.__file__).read_bytes()).hexdigest()[:16]
+        except OSError:
+            pass
+    return out
 
 
 def _finite(o):

@@ -90,20 +90,27 @@ def test_missing_checkpoint_exit_2(tmp_path, capsys):
 
 
 def test_orca_scenario_swap_and_plot(tmp_path, capsys):
-    scen = tmp_path / "swap.json"
-    scen.write_text(json.dumps({
-        "arena": [8.0, 8.0],
-        "obstacles": [{"shape": "cube", "x": 0.0, "y": 3.0, "yaw": 0.3}],
-        "agents": [{"x": -2.0, "y": 0.0, "yaw": 0.0, "goal": [2.0, 0.0]},
-                   {"x": 2.0, "y": 0.0, "yaw": 3.14159, "goal": [-2.0, 0.0]}]}))
-    out, png = tmp_path / "swap.json.out", tmp_path / "swap.png"
-    assert ev.main(["orca", "--scenario", str(scen), "--max-steps", "600", "--json", str(out),
+    """Two robots swapping (a folder of two mirrored scenes: same shapes, one compile)."""
+    folder = tmp_path / "scenes"
+    folder.mkdir()
+    for name, y in (("swap_a.json", 0.0), ("swap_b.json", -1.0)):
+        (folder / name).write_text(json.dumps({
+            "arena": [8.0, 8.0],
+            "obstacles": [{"shape": "cube", "x": 0.0, "y": 3.0, "yaw": 0.3}],
+            "agents": [{"x": -2.0, "y": y, "yaw": 0.0, "goal": [2.0, y]},
+                       {"x": 2.0, "y": y, "yaw": 3.14159, "goal": [-2.0, y]}]}))
+    out, png = tmp_path / "swap.out.json", tmp_path / "swap.png"
+    assert ev.main(["orca", "--scenario", str(folder), "--max-steps", "600", "--json", str(out),
                     "--plot", str(png), "--plot-episodes", "1", "--no-progress"]) == 0
     text = capsys.readouterr().out
-    assert "| Scenario swap.json" in text and "| NH-ORCA | 100.00" in text
-    (res,) = json.loads(out.read_text())["results"]
-    assert res["protocol"] == "scenario:swap.json" and res["trials"] == 2 and res["SR"] == 100.0
-    assert all(100 < x["steps"] < 600 for x in res["records"])
+    assert "| Scenario swap_a.json" in text and "| Scenario swap_b.json" in text
+    assert text.count("| NH-ORCA | 100.00") == 2
+    doc = json.loads(out.read_text())
+    assert [r["protocol"] for r in doc["results"]] == ["scenario:swap_a.json", "scenario:swap_b.json"]
+    assert "commit" in doc["code"] and "orca_sha256" in doc["code"]
+    for res in doc["results"]:
+        assert res["trials"] == 2 and res["SR"] == 100.0 and res["CR"] == 0.0
+        assert all(100 < x["steps"] < 600 for x in res["records"])
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     import matplotlib.image
     assert matplotlib.image.imread(png).shape[0] > 100
