@@ -104,23 +104,18 @@ RESULTS = notebook(
         "print(len(rows), 'policy rows from', [p for p in EVAL_JSONS if Path(p).is_file()])",
         "## Tables beside the paper",
         "paper = {'table1': metrics.PAPER_TABLE1, 'table2': metrics.PAPER_TABLE2}\n"
+        "titles = {'table1': 'Table I: 1 agent, 30 obstacles, 8x8 m', 'table2': 'Table II: 10 agents, 35 obstacles, 10x10 m'}\n"
         "for protocol in ('table1', 'table2'):\n"
         "    ours = [r for r in rows if r.get('protocol') == protocol]\n"
-        "    print(f'### {protocol}\\n')\n"
-        "    print('| source | policy | trials | SR % | CR % | TR % | AS |')\n"
-        "    print('|---|---|---|---|---|---|---|')\n"
-        "    for r in ours:\n"
-        "        ci = lambda k: f\"{r[k]:.2f}\" + (f\" [{r[k + '_ci'][0]:.1f}, {r[k + '_ci'][1]:.1f}]\" if k + '_ci' in r else '')\n"
-        "        print(f\"| ours | {r['policy']} | {r['trials']} | {ci('SR')} | {ci('CR')} | {ci('TR')} | {r['AS']:.1f} |\")\n"
-        "    for name, p in paper[protocol].items():\n"
-        "        print(f\"| paper | {name} | 1000 | {p['SR']:.2f} | {p['CR']:.2f} | {p['TR']:.2f} | {p['AS']:.2f} |\")\n"
-        "    print()",
+        "    if ours:\n"
+        "        print(metrics.markdown_table(ours, title=titles[protocol], paper=paper[protocol]))\n"
+        "        print()",
         "## Bar charts",
         "fig, axes = plt.subplots(1, 2, figsize=(12, 4))\n"
         "for ax, protocol in zip(axes, ('table1', 'table2')):\n"
         "    ours = [r for r in rows if r.get('protocol') == protocol]\n"
         "    names = [f\"{r['policy']}\" for r in ours] + [f'paper {n}' for n in paper[protocol]]\n"
-        "    vals = np.array([[r['SR'], r['CR'], r['TR']] for r in ours] + [[p['SR'], p['CR'], p['TR']] for p in paper[protocol].values()])\n"
+        "    vals = np.array([[r['SR'], r['CR'], r['TR']] for r in ours] + [[p['SR'], p['CR'], p['TR']] for p in paper[protocol].values()], float)\n"
         "    if len(vals):\n"
         "        x = np.arange(len(names))\n"
         "        for j, (k, c) in enumerate(zip(('SR', 'CR', 'TR'), ('tab:green', 'tab:red', 'tab:orange'))):\n"
@@ -132,8 +127,75 @@ RESULTS = notebook(
     ])
 
 
+TRAJECTORIES = notebook(
+    "Trajectories",
+    "Fig. 5-style panels: a few evaluation episodes per policy (one colour per agent, goals marked, "
+    "failed agents framed in red), run live through `lstp_jax.evaluate.evaluate_policy`.",
+    '# parameters: policies (checkpoint folders or "orca"), protocol or scenario file, episodes\n'
+    'POLICIES = ["orca", "../checkpoints/lstp"]\n'
+    'PROTOCOL = "table2"\n'
+    'SCENARIO = None  # a scenario JSON file instead of the protocol\'s random scenes\n'
+    'EPISODES = 2\n'
+    'MAX_STEPS = None  # shorten the episodes (None: the protocol\'s T_max)\n'
+    'SEED = 0\n'
+    'OUT = "trajectories.png"',
+    [
+        "from pathlib import Path\nimport matplotlib\nmatplotlib.use('Agg')\n"
+        "from lstp_jax.evaluate import evaluate_policy\nfrom lstp_jax import viz\n\n"
+        "results = []\n"
+        "for p in POLICIES:\n"
+        "    if p != 'orca' and not Path(p).exists():\n"
+        "        print('skipping missing checkpoint', p); continue\n"
+        "    results.append(evaluate_policy(p, PROTOCOL, episodes=EPISODES, seed=SEED, max_steps=MAX_STEPS,\n"
+        "                                   scenario=SCENARIO, trajectories=EPISODES))\n"
+        "[(r['policy'], r['SR'], r['CR'], r['TR']) for r in results]",
+        "## Panels",
+        "path = viz.plot_trajectories(results, OUT, title=f'{PROTOCOL}: {EPISODES} episodes')\n"
+        "from IPython.display import Image\nImage(filename=str(path))",
+    ])
+
+FIDELITY = notebook(
+    "Sim-to-sim fidelity",
+    "The surrogate against PyBullet on identical open-loop command sequences (straight 1 m/s as in "
+    "the paper's Fig. 3, in-place rotation, random piecewise-constant commands): position and "
+    "heading error over time, for the default and the calibrated surrogate.",
+    '# parameters\n'
+    'SECONDS = 10.0\n'
+    'N_RANDOM = 4\n'
+    'NOISE_SEEDS = 4\n'
+    'SEED = 0\n'
+    'FIDELITY_JSON = None  # or a JSON written by `python -m pybullet_check.fidelity --json`, instead of running\n'
+    'OUT = "fidelity.png"',
+    [
+        "import json\nfrom pathlib import Path\nimport matplotlib\nmatplotlib.use('Agg')\n"
+        "import matplotlib.pyplot as plt\nimport numpy as np\n\n"
+        "if FIDELITY_JSON:\n"
+        "    res = json.loads(Path(FIDELITY_JSON).read_text())\n"
+        "else:\n"
+        "    from pybullet_check.fidelity import run_fidelity\n"
+        "    res = run_fidelity(seconds=SECONDS, n_random=N_RANDOM, seed=SEED, noise_seeds=NOISE_SEEDS)\n"
+        "list(res['models'])",
+        "## Error over time",
+        "fig, axes = plt.subplots(2, 3, figsize=(14, 6), sharex=True)\n"
+        "for j, group in enumerate(('straight', 'rotate', 'random')):\n"
+        "    for name, m in res['models'].items():\n"
+        "        s = m['summary'].get(group)\n"
+        "        if not s: continue\n"
+        "        t = np.arange(1, len(s['curve_pos_err_m']) + 1) * res['dt']\n"
+        "        axes[0, j].plot(t, 100 * np.asarray(s['curve_pos_err_m']), label=name)\n"
+        "        axes[1, j].plot(t, s['curve_head_err_deg'], label=name)\n"
+        "    axes[0, j].set_title(group); axes[0, j].set_ylabel('position error (cm)')\n"
+        "    axes[1, j].set_ylabel('heading error (deg)'); axes[1, j].set_xlabel('s')\n"
+        "axes[0, 0].legend()\nfig.tight_layout()\nfig.savefig(OUT, dpi=100)",
+        "## Final errors",
+        "{name: {g: round(100 * s['mean_final_pos_err_m'], 2) for g, s in m['summary'].items()}\n"
+        " for name, m in res['models'].items()}  # cm",
+    ])
+
+
 def main() -> None:
-    for name, nb in (("training_curves", TRAINING), ("results_tables", RESULTS)):
+    for name, nb in (("training_curves", TRAINING), ("results_tables", RESULTS),
+                     ("trajectories", TRAJECTORIES), ("sim_fidelity", FIDELITY)):
         nbf.write(nb, HERE / f"{name}.ipynb")
         print("wrote", HERE / f"{name}.ipynb")
 
