@@ -91,7 +91,14 @@ LP2 fails, minimises the largest violation of the soft lines while keeping the h
 by projecting the earlier soft lines on each violated line and solving a direction-optimal
 LP2. Written over fixed slots with masks as ``lax.while_loop``s that jump to the next
 violated line (identical to RVO2's sequential scan, since the result only changes at
-violated lines), so a robot whose program is feasible costs a few iterations only.
+violated lines), so a robot whose program is feasible costs a few iterations only and LP3
+costs nothing when LP2 succeeded. One deliberate numerical difference: LP1's discriminant is
+r^2 - det(d, p)^2 (RVO2: (p·d)^2 + r^2 - |p|^2, equal for |d| = 1), which does not cancel for
+the far-away points of collision-case lines; where that cancellation makes RVO2's float32
+result wrong (up to 7e-2 on random LP3 problems), ours stays within 1e-4 of the exact float64
+solution (see tests/test_orca.py). Agent lines stay in RVO2's order (nearest first), so LP3
+matches RVO2; the hard kinematic lines are taken in a scrambled order, which changes nothing
+but the number of iterations.
 
 Tracking controller (``tracking_control``)
 ------------------------------------------
@@ -99,6 +106,21 @@ theta_H = angle of v_H relative to the heading (wrapped to (-pi, pi]);
 w = clip(theta_H / T, +-w_max); v = V_H theta_H sin theta_H / (2 (1 - cos theta_H))
 = V_H x / tan x with x = theta_H / 2 (-> V_H as theta_H -> 0), clipped to [0, v_max]. When
 V_H is ~0 the robot turns towards its preferred velocity instead (it cannot move anyway).
+
+Forward clip (``forward_clip``, on by default; off = plain NH-ORCA)
+------------------------------------------------------------------
+NH-ORCA bounds the tracking error of one manoeuvre, but it re-plans every step from the
+robot's actual pose. A robot that is already inside the epsilon band of an obstacle gets
+RVO2's collision line (v_H may not approach), yet while it turns towards that tangential v_H
+it drives forward along a heading that points into the obstacle, and the restarted
+manoeuvres add up: measured with an exact unicycle, a robot starting 4 cm from a box face,
+heading 0-46 deg into it, penetrates the box by 3-9 cm; in 100 random ``single-30`` episodes
+(NavEnv, noise on) 6% collide this way, in ``multi-10`` 11% of 100 robots. The clip caps the
+commanded v so that the *actual* velocity v * heading keeps every static-obstacle line, relaxed
+by the approach speed that would use up the clearance left above ``forward_clip_margin``
+within ``tau_obst``. The robot then turns first and drives afterwards: 0% collisions in the
+same runs (success 24% vs 23% single-30, 41% vs 40% multi-10); the remaining failures are
+traps (local minima in front of obstacle clusters).
 
 Preferred velocity and the right-hand rule
 ------------------------------------------
@@ -118,7 +140,7 @@ epsilon 0.05 m, T 0.2 s (12 control steps at 60 Hz: the discrete heading loop
 theta <- theta (1 - dt/T) is well damped), tau 2 s, tau_obst 1 s, 8 neighbours within 5 m
 (two robots at 1 m/s close 4 m in tau = 2 s), 8 obstacles, 24 kinematic edges, collision
 time step 1/60 s, preferred speed v_max slowing linearly within the last 1 m, right-hand rule
-0.35 rad within 3 m.
+0.35 rad within 3 m, forward clip on with a 2 cm margin.
 """
 from __future__ import annotations
 
@@ -149,6 +171,8 @@ class OrcaConfig:
     max_obstacles: int = 8  # nearest static obstacles considered
     kin_edges: int = 24  # half-planes approximating the trackable-velocity set
     slow_radius: float = 1.0  # m, preferred speed ramps down linearly inside this goal distance
+    forward_clip: bool = True  # clip v so that v * heading keeps the static-obstacle lines (see doc)
+    forward_clip_margin: float = 0.02  # m, clearance the forward clip never lets the robot go below
     right_hand_bias: float = 0.35  # rad, v_pref turned clockwise while another active robot is near
     right_hand_dist: float = 3.0  # m, "near" for the right-hand rule (centre distance)
 
@@ -157,7 +181,7 @@ class OrcaConfig:
             raise ValueError(f"OrcaConfig.right_hand_bias = {self.right_hand_bias!r} is invalid; "
                              "allowed: (-pi/2, pi/2) rad")
         for n in ("epsilon", "T", "tau", "tau_obst", "time_step", "neighbor_dist", "slow_radius",
-                  "right_hand_dist"):
+                  "right_hand_dist", "forward_clip_margin"):
             v = getattr(self, n)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"OrcaConfig.{n} = {v!r} is invalid; allowed: a finite number > 0")
@@ -591,7 +615,9 @@ def _scrambled_order(n: int):
 
 def orca_holonomic_velocity(pos, yaw, vel_xy, goal, active, obstacles: Obstacles, agent_radius, v_max,
                             w_max, cfg: OrcaConfig = OrcaConfig()):
-    """NH-ORCA's holonomic velocity v_H (A, 2) (before the tracking controller), and v_pref."""
+    """NH-ORCA's holonomic velocity v_H (A, 2) (before the tracking controller), v_pref (A, 2), and
+    the forward-speed cap (A,) of ``forward_clip`` (v_max when it is off)."""
+    cfg.validate()
     pos = jnp.asarray(pos)
     dtype = pos.dtype
     a = pos.shape[0]
@@ -599,7 +625,8 @@ def orca_holonomic_velocity(pos, yaw, vel_xy, goal, active, obstacles: Obstacles
     k = min(cfg.max_neighbors, a - 1)
     mo = min(cfg.max_obstacles, m_all)
     ne = cfg.kin_edges
-    r_eff = jnp.asarray(agent_radius, dtype) + cfg.epsilon
+    radius = jnp.asarray(agent_radius, dtype)
+    r_eff = radius + cfg.epsilon
     v_max = jnp.asarray(v_max, dtype)
     w_max = jnp.asarray(w_max, dtype)
     active = jnp.asarray(active, bool)
@@ -647,11 +674,23 @@ def orca_holonomic_velocity(pos, yaw, vel_xy, goal, active, obstacles: Obstacles
         d = jnp.concatenate(drs, 0)
         m = jnp.concatenate(msk, 0)
         res, _ = solve_orca_lp(p, d, m, hard, v_max, pref[i])
-        return res
+        # the largest forward speed whose actual velocity v * heading keeps every obstacle line
+        cap = v_max
+        if mo > 0 and cfg.forward_clip:
+            heading = jnp.stack([jnp.cos(yaw[i]), jnp.sin(yaw[i])])
+            nrm = jnp.stack([-od[:, 1], od[:, 0]], -1)  # allowed side of each line
+            towards = _dot(nrm, heading[None])  # < 0: driving ahead approaches that obstacle
+            # n . b <= 0 (v = 0 keeps every line), plus the approach speed that would use up the
+            # clearance left above forward_clip_margin within tau_obst
+            slack = jnp.maximum(-neg - radius - cfg.forward_clip_margin, 0.0) / cfg.tau_obst
+            room = _dot(nrm, op) - slack
+            lim = jnp.where(om & (towards < 0), room / jnp.where(towards < 0, towards, -1.0), jnp.inf)
+            cap = jnp.minimum(cap, jnp.maximum(jnp.min(lim), 0.0))
+        return res, cap
 
-    v_h = jax.vmap(one)(jnp.arange(a))
+    v_h, cap = jax.vmap(one)(jnp.arange(a))
     v_h = jnp.where(active[:, None], v_h, 0.0)
-    return v_h, pref
+    return v_h, pref, cap
 
 
 def orca_command(pos, yaw, vel_xy, goal, active, obstacles: Obstacles, agent_radius, v_max, w_max,
@@ -662,7 +701,8 @@ def orca_command(pos, yaw, vel_xy, goal, active, obstacles: Obstacles, agent_rad
     bool (inactive robots are static disks that the others avoid; their command is 0),
     obstacles: the static footprints; agent_radius, v_max, w_max: the robot and its limits.
     """
-    v_h, pref = orca_holonomic_velocity(pos, yaw, vel_xy, goal, active, obstacles, agent_radius, v_max,
-                                        w_max, cfg)
+    v_h, pref, cap = orca_holonomic_velocity(pos, yaw, vel_xy, goal, active, obstacles, agent_radius, v_max,
+                                             w_max, cfg)
     cmd = tracking_control(v_h, jnp.asarray(yaw), v_max, w_max, cfg.T, fallback_dir=pref)
+    cmd = cmd.at[:, 0].set(jnp.minimum(cmd[:, 0], cap))
     return jnp.where(jnp.asarray(active, bool)[:, None], cmd, 0.0)

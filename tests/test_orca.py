@@ -438,6 +438,14 @@ def test_trackable_set_matches_tracking_simulation():
     assert inside.sum() * (g[1] - g[0]) ** 2 > 0.93 * full
 
 
+def test_config_validation():
+    assert OrcaConfig().validate() == OrcaConfig()
+    for bad in (dict(epsilon=0.0), dict(kin_edges=2), dict(max_neighbors=-1), dict(right_hand_bias=2.0),
+                dict(tau=float("nan"))):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            OrcaConfig(**bad).validate()
+
+
 def test_tracking_controller():
     yaw = jnp.zeros(5)
     vh = jnp.array([[0.8, 0.0], [0.8, 1e-7], [0.0, 0.5], [-0.4, 0.0], [0.5, -0.5]])
@@ -517,6 +525,18 @@ def test_goal_behind_obstacle(name, spec):
     clr = np.asarray(orca.footprint_clearance(jnp.asarray(traj[:, 0]), obs))[:, 0] - R_ROBOT
     print(f"\n{name}: arrived after {int(active.sum())} steps, min clearance {clr.min():.3f} m")
     assert not active[-1, 0] and clr.min() > 0.01
+
+
+def test_forward_clip_prevents_creeping_into_obstacle():
+    """Starting inside the epsilon band, heading into a box face: the robot turns before it drives
+    (plain NH-ORCA penetrates the box by 3-9 cm here, see the module doc)."""
+    obs = _obstacles([0.0, 0.0, 0.0, 0.5, 0.5, 0.0, 1] + [5.0, 5.0, 0.0, 1.0, 0.0, 0.5, 0])
+    pos0, goal = np.array([[-0.5 - R_ROBOT - 0.04, 0.3]], np.float32), np.array([[2.0, 2.0]], np.float32)
+    traj, active, _ = map(np.asarray, _rollout(obs, jnp.asarray(pos0), jnp.array([0.5]), jnp.asarray(goal),
+                                               jnp.ones(1, bool)))
+    clr = np.asarray(orca.footprint_clearance(jnp.asarray(traj[:, 0]), obs))[:, 0] - R_ROBOT
+    print(f"\nforward clip: arrived after {int(active.sum())} steps, min clearance {clr.min():.3f} m")
+    assert not active[-1, 0] and clr.min() > OrcaConfig().forward_clip_margin - 1e-3
 
 
 def test_inactive_robot_is_avoided_and_batches():
