@@ -34,13 +34,19 @@ import jax.numpy as jnp
 from .types import Obstacles
 
 _BIG = 1e9
-_UNROLL_MAX = 64  # footprint loops longer than this run as lax.scan (compile time)
+import os
+_GROUP = int(os.environ.get("GEO_GROUP", "5"))  # primitives per unrolled group of the first-hit loop
 
 
-def _rot_inv(yaw: jax.Array, v: jax.Array) -> jax.Array:
-    """Rotate vectors ``v`` (..., 2) by -yaw (world -> local), yaw broadcast against v[..., 0]."""
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    return jnp.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
+def _local(points: jax.Array, obs: Obstacles):
+    """``points`` (..., 2) in every footprint's frame: (x, y), each (..., M).
+
+    Written with separate x / y arrays (no trailing axis of size 2, whose reductions XLA:CPU
+    runs as slow small library calls)."""
+    dx = points[..., 0, None] - obs.pos[..., 0]
+    dy = points[..., 1, None] - obs.pos[..., 1]
+    c, s = jnp.cos(obs.yaw), jnp.sin(obs.yaw)
+    return c * dx + s * dy, c * dy - s * dx
 
 
 def footprint_sdf(points: jax.Array, obs: Obstacles) -> jax.Array:
@@ -48,12 +54,12 @@ def footprint_sdf(points: jax.Array, obs: Obstacles) -> jax.Array:
 
     Padding obstacles (valid == False) read +_BIG.
     """
-    d = points[..., None, :] - obs.pos  # (..., M, 2)
-    q = jnp.abs(_rot_inv(obs.yaw, d)) - obs.half
-    outside = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1)
-    inside = jnp.minimum(jnp.max(q, axis=-1), 0.0)
-    sdf = outside + inside - obs.radius
-    return jnp.where(obs.valid, sdf, _BIG)
+    lx, ly = _local(points, obs)
+    qx = jnp.abs(lx) - obs.half[..., 0]
+    qy = jnp.abs(ly) - obs.half[..., 1]
+    outside = jnp.sqrt(jnp.maximum(qx, 0.0) ** 2 + jnp.maximum(qy, 0.0) ** 2)
+    inside = jnp.minimum(jnp.maximum(qx, qy), 0.0)
+    return jnp.where(obs.valid, outside + inside - obs.radius, _BIG)
 
 
 def nearest_point(points: jax.Array, obs: Obstacles) -> jax.Array:
@@ -62,16 +68,16 @@ def nearest_point(points: jax.Array, obs: Obstacles) -> jax.Array:
     For a point outside a footprint this is the closest boundary point (used by NH-ORCA and
     tests); for a point inside it is the point itself.
     """
-    d = points[..., None, :] - obs.pos
-    ql = _rot_inv(obs.yaw, d)
-    core = jnp.clip(ql, -obs.half, obs.half)  # closest point on the rectangle core
-    off = ql - core
-    n = jnp.linalg.norm(off, axis=-1, keepdims=True)
-    surf = core + off * jnp.minimum(1.0, obs.radius[..., None] / jnp.maximum(n, 1e-12))
-    surf = jnp.where(n > obs.radius[..., None], surf, ql)
+    lx, ly = _local(points, obs)
+    hx, hy, r = obs.half[..., 0], obs.half[..., 1], obs.radius
+    kx, ky = jnp.clip(lx, -hx, hx), jnp.clip(ly, -hy, hy)  # closest point of the rectangle core
+    ox, oy = lx - kx, ly - ky
+    n = jnp.sqrt(ox * ox + oy * oy)
+    f = jnp.minimum(1.0, r / jnp.maximum(n, 1e-12))
+    out = n > r
+    sx, sy = jnp.where(out, kx + ox * f, lx), jnp.where(out, ky + oy * f, ly)
     c, s = jnp.cos(obs.yaw), jnp.sin(obs.yaw)
-    world = jnp.stack([c * surf[..., 0] - s * surf[..., 1], s * surf[..., 0] + c * surf[..., 1]], -1)
-    return world + obs.pos
+    return jnp.stack([c * sx - s * sy + obs.pos[..., 0], s * sx + c * sy + obs.pos[..., 1]], -1)
 
 
 # -- ray casting ---------------------------------------------------------------------------
@@ -152,17 +158,45 @@ def _hit_disks(p: dict, cb: jax.Array, sb: jax.Array) -> jax.Array:
 
 
 def _min_over(hit, terms: dict, cb: jax.Array, sb: jax.Array, init: jax.Array) -> jax.Array:
-    """min(init, min_m hit(terms[..., m:m+1], cb, sb)): the primitive axis is the last axis of
-    ``terms`` and broadcasts against the last axis of (cb, sb)."""
+    """min(init, min_m hit(terms[..., m:m+1], cb, sb)) over the primitives m (last axis of the
+    ``terms``, broadcasting against the last axis of (cb, sb); padded to whole groups with
+    primitives that never hit).
+
+    A ``fori_loop`` over groups of ``_GROUP`` primitives, each group unrolled: the loop boundary
+    keeps XLA from fusing the whole chain into its consumers (which then recompute it, e.g. once
+    per stacked frame) or the per-primitive terms into the loop (recomputing them per beam).
+    """
     n = next(iter(terms.values())).shape[-1]
-    if n <= _UNROLL_MAX:
-        t = init
-        for m in range(n):
-            t = jnp.minimum(t, hit({k: v[..., m:m + 1] for k, v in terms.items()}, cb, sb))
+    groups = -(-n // _GROUP)
+
+    def group(g, t):
+        sl = {k: jax.lax.dynamic_slice_in_dim(v, g * _GROUP, _GROUP, axis=-1) for k, v in terms.items()}
+        for m in range(_GROUP):
+            t = jnp.minimum(t, hit({k: v[..., m:m + 1] for k, v in sl.items()}, cb, sb))
         return t
-    xs = {k: jnp.moveaxis(v, -1, 0)[..., None] for k, v in terms.items()}
-    t, _ = jax.lax.scan(lambda t, x: (jnp.minimum(t, hit(x, cb, sb)), None), init, xs, unroll=8)
-    return t
+
+    return jax.lax.fori_loop(0, groups, group, init)
+
+
+def _pad_last(a: jax.Array, n: int, value) -> jax.Array:
+    """Pad the last axis of ``a`` to a multiple of ``_GROUP`` with ``value``."""
+    extra = -n % _GROUP
+    if not extra:
+        return a
+    return jnp.concatenate([a, jnp.full(a.shape[:-1] + (extra,), value, a.dtype)], axis=-1)
+
+
+def _pad_obstacles(obs: Obstacles) -> Obstacles:
+    """Pad the footprint axis (last axis of the scalar leaves) with invalid footprints."""
+    n = obs.valid.shape[-1]
+    if n % _GROUP == 0:
+        return obs
+    extra = -n % _GROUP
+    def pad(a, value):
+        shape = a.shape[:obs.valid.ndim - 1] + (extra,) + a.shape[obs.valid.ndim:]
+        return jnp.concatenate([a, jnp.full(shape, value, a.dtype)], axis=obs.valid.ndim - 1)
+    return Obstacles(shape=pad(obs.shape, 0), pos=pad(obs.pos, 0.0), yaw=pad(obs.yaw, 0.0),
+                     half=pad(obs.half, 0.0), radius=pad(obs.radius, 0.0), valid=pad(obs.valid, False))
 
 
 def ray_obstacles(origin: jax.Array, dirs: jax.Array, obs: Obstacles) -> jax.Array:
@@ -170,7 +204,7 @@ def ray_obstacles(origin: jax.Array, dirs: jax.Array, obs: Obstacles) -> jax.Arr
 
     _BIG where no footprint is hit; 0 where the origin is inside a footprint.
     """
-    terms, inside = _prepare(origin[0], origin[1], obs)  # (M,)
+    terms, inside = _prepare(origin[0], origin[1], _pad_obstacles(obs))  # (M,)
     t = _min_over(_hit, terms, dirs[:, 0], dirs[:, 1], jnp.full(dirs.shape[:1], _BIG, dirs.dtype))
     return jnp.where(jnp.any(inside), 0.0, t)
 
@@ -178,7 +212,9 @@ def ray_obstacles(origin: jax.Array, dirs: jax.Array, obs: Obstacles) -> jax.Arr
 def ray_disks(origin: jax.Array, dirs: jax.Array, centres: jax.Array, radius: float,
               mask: jax.Array) -> jax.Array:
     """First-hit distance of rays from ``origin`` to disks ``centres`` (N, 2) where ``mask``."""
-    terms, inside = _prepare_disks(origin[0], origin[1], centres[:, 0], centres[:, 1], radius, mask)
+    n = mask.shape[0]
+    terms, inside = _prepare_disks(origin[0], origin[1], _pad_last(centres[:, 0], n, 0.0),
+                                   _pad_last(centres[:, 1], n, 0.0), radius, _pad_last(mask, n, False))
     t = _min_over(_hit_disks, terms, dirs[:, 0], dirs[:, 1], jnp.full(dirs.shape[:1], _BIG, dirs.dtype))
     return jnp.where(jnp.any(inside), 0.0, t)
 
@@ -210,13 +246,15 @@ def lidar_scan(pos: jax.Array, yaw: jax.Array, obs: Obstacles, beam_angles: jax.
         o = jax.vmap(lambda p: nearest_k(obs, p, broad_phase_k))(pos)  # (A, K)
     else:
         o = jax.tree.map(lambda a: a[None], obs)  # (1, M)
-    terms, inside = _prepare(ox, oy, o)  # (A, M)
-    not_self = ~jnp.eye(num_agents, dtype=bool) & visible[None, :]
-    dterms, dinside = _prepare_disks(ox, oy, pos[None, :, 0], pos[None, :, 1], robot_radius, not_self)
-    t = jnp.full(cb.shape, _BIG, cb.dtype)
-    t = _min_over(_hit, terms, cb, sb, t)
-    t = _min_over(_hit_disks, dterms, cb, sb, t)
-    blocked = jnp.any(inside, axis=-1) | jnp.any(dinside, axis=-1)
+    terms, inside = _prepare(ox, oy, _pad_obstacles(o))  # (A, M)
+    t = _min_over(_hit, terms, cb, sb, jnp.full(cb.shape, _BIG, cb.dtype))
+    blocked = jnp.any(inside, axis=-1)
+    if num_agents > 1:  # the other robots' disks
+        not_self = _pad_last(~jnp.eye(num_agents, dtype=bool) & visible[None, :], num_agents, False)
+        px, py = (_pad_last(pos[None, :, i], num_agents, 0.0) for i in (0, 1))
+        dterms, dinside = _prepare_disks(ox, oy, px, py, robot_radius, not_self)
+        t = _min_over(_hit_disks, dterms, cb, sb, t)
+        blocked = blocked | jnp.any(dinside, axis=-1)
     return jnp.clip(jnp.where(blocked[:, None], 0.0, t), 0.0, max_range)
 
 
@@ -231,7 +269,9 @@ def clearance(pos: jax.Array, obs: Obstacles, robot_radius: float,
     if present is None:
         present = jnp.ones((num_agents,), bool)
     d_obs = jnp.min(footprint_sdf(pos, obs), axis=-1, initial=_BIG) - robot_radius
-    dd = jnp.linalg.norm(pos[:, None, :] - pos[None, :, :] + 0.0, axis=-1)
+    dx = pos[:, None, 0] - pos[None, :, 0]
+    dy = pos[:, None, 1] - pos[None, :, 1]
+    dd = jnp.sqrt(dx * dx + dy * dy)
     mask = ~jnp.eye(num_agents, dtype=bool) & present[None, :]
     d_rob = jnp.min(jnp.where(mask, dd, _BIG), axis=-1, initial=_BIG) - 2.0 * robot_radius
     return d_obs, d_rob
