@@ -3,7 +3,8 @@
 ::
 
     python -m pybullet_check.eval CKPT|orca [--protocol table1|table2] [--episodes N] [--seed S]
-        [--scenario PATH] [--max-steps N] [--json OUT] [--no-progress]
+        [--scenario PATH] [--max-steps N] [--surrogate-dynamics default|calibrated] [--json OUT]
+        [--no-progress]
 
 Both simulators run the SAME scenes: episode e of seed S is the scene that
 ``lstp_jax.evaluate`` draws for it (``episode_keys`` / ``sample_scenes``), or the ``--scenario``
@@ -27,6 +28,9 @@ JSON file for every episode. The surrogate side is ``lstp_jax.evaluate.evaluate_
   at T_max. A finished agent freezes (``BulletWorld.freeze``: wheel targets 0 + a fixed
   constraint) and stays in the scene as a static disk; its frames stop updating, its velocity
   feature is 0 -- as ``NavEnv`` in evaluation mode.
+
+``--surrogate-dynamics calibrated`` runs the surrogate side with ``pybullet_check/calibrated.json``
+(``calibrated_config`` of the checkpoint's config) instead of the checkpoint's own dynamics.
 
 Episodes: by default the number giving 200 agent-trials (table1: 200, table2: 20). The table
 reports both simulators' SR / CR / TR (95 % Wilson intervals) and AS, the gap (PyBullet minus
@@ -395,11 +399,28 @@ def markdown(cmp: dict, title: str) -> str:
 # ------------------------------------------------------------------------------------------
 # the command
 # ------------------------------------------------------------------------------------------
+def with_calibrated_dynamics(policy: Policy, protocol: str) -> Policy:
+    """The same policy whose surrogate runs with ``pybullet_check.calibrated_config`` dynamics."""
+    from .calibrate import calibrated_config
+    base = policy.config if policy.config is not None else preset(PROTOCOL_PRESETS[protocol])
+    cfg = calibrated_config(base)
+    spec = dataclasses.replace(policy.spec, config=cfg) if policy.spec is not None else None
+    return dataclasses.replace(policy, config=cfg, spec=spec, label=policy.label + " [calibrated surrogate]")
+
+
 def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = None, seed: int = 0,
              scenario: str | None = None, max_steps: int | None = None, progress: bool = True,
-             robot: RobotParams = RobotParams(), policy: Policy | None = None) -> dict:
-    """Both simulators on the same scenes; returns the comparison dict (see ``compare``)."""
+             robot: RobotParams = RobotParams(), policy: Policy | None = None,
+             surrogate_dynamics: str = "default") -> dict:
+    """Both simulators on the same scenes; returns the comparison dict (see ``compare``).
+    ``surrogate_dynamics="calibrated"`` runs the surrogate with the PyBullet-calibrated dynamics
+    (``calibrated_config``); the PyBullet side is the same either way (the calibration only
+    touches the surrogate's actuator / slip fields)."""
     policy = load_policy(policy_name) if policy is None else policy
+    if surrogate_dynamics == "calibrated":
+        policy = with_calibrated_dynamics(policy, protocol)
+    elif surrogate_dynamics != "default":
+        raise EvalError(f"surrogate_dynamics {surrogate_dynamics!r} is invalid; allowed: default, calibrated")
     cfg = eval_config(protocol, policy.config, max_steps)
     if scenario is not None:
         from lstp_jax.scenario import ScenarioError, load_scene
@@ -443,6 +464,7 @@ def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = 
     cmp.update({
         "policy": policy.label, "policy_type": policy.kind, "path": policy.path, "protocol": protocol,
         "scenario": scenario, "episodes": episodes, "agents": a, "seed": seed,
+        "surrogate_dynamics": surrogate_dynamics, "surrogate_dynamics_config": dataclasses.asdict(cfg.dynamics),
         "max_steps": cfg.episode.max_steps, "control_hz": 1.0 / cfg.robot.dt,
         "surrogate_via": sur["via"], "wall_s": {"surrogate": t_sur, "pybullet": t_bul},
         "pybullet_control_steps": bullet_steps, "robot": robot.to_dict(),
@@ -481,6 +503,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--scenario", default=None, help="a scenario JSON file used for every episode")
     ap.add_argument("--max-steps", type=int, default=None, help="T_max in 60 Hz steps (default 2500)")
     ap.add_argument("--json", default=None, help="write the comparison and per-trial records here")
+    ap.add_argument("--surrogate-dynamics", choices=("default", "calibrated"), default="default",
+                    help="the surrogate's actuator / slip parameters: the checkpoint's own (default) or "
+                         "pybullet_check/calibrated.json")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
 
@@ -504,8 +529,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 load_scene(args.scenario, eval_config(args.protocol, policy.config, args.max_steps))
             except ScenarioError as e:
                 raise EvalError(str(e)) from None
+        if args.surrogate_dynamics == "calibrated":
+            from .calibrate import CALIBRATION_FILE
+            if not CALIBRATION_FILE.is_file():
+                raise EvalError(f"--surrogate-dynamics calibrated: {CALIBRATION_FILE} does not exist "
+                                "(run python -m pybullet_check.calibrate)")
         cmp = evaluate(args.checkpoint, args.protocol, args.episodes, args.seed, args.scenario, args.max_steps,
-                       progress=not args.no_progress, policy=policy)
+                       progress=not args.no_progress, policy=policy, surrogate_dynamics=args.surrogate_dynamics)
     except EvalError as e:
         return fail(str(e))
     where = f"scenario {Path(args.scenario).name}" if args.scenario else f"{args.protocol} scenes (seed {args.seed})"
