@@ -261,3 +261,16 @@ def test_fidelity_command_short(tmp_path, capsys):
     doc = json.loads(js.read_text())
     assert doc["models"]["default"]["summary"]["straight"]["pos_err_m"][0] < 0.02
     assert (out / "fidelity.png").stat().st_size > 10_000
+
+
+def test_nelder_mead_and_calibrate_command(tmp_path, capsys):
+    from pybullet_check.calibrate import calibrated_config, main, nelder_mead
+    x, fx, _ = nelder_mead(lambda p: (p[0] - 1) ** 2 + 10 * (p[1] + 2) ** 2, [0.0, 0.0], [0.5, 0.5], max_iter=400)
+    np.testing.assert_allclose(x, [1.0, -2.0], atol=1e-3)
+    out = tmp_path / "cal.json"
+    assert main(["--train", "1", "--test", "1", "--seconds", "1", "--out", str(out), "--no-progress"]) == 0
+    assert "calibrated (after)" in capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    assert 3.0 < doc["dynamics"]["wheel_accel_max"] < 9.0
+    cal = calibrated_config(preset("single-5"), out)
+    assert cal.dynamics.wheel_accel_max == pytest.approx(doc["dynamics"]["wheel_accel_max"])
