@@ -467,7 +467,7 @@ def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = 
         "surrogate_dynamics": surrogate_dynamics, "surrogate_dynamics_config": dataclasses.asdict(cfg.dynamics),
         "max_steps": cfg.episode.max_steps, "control_hz": 1.0 / cfg.robot.dt,
         "surrogate_via": sur["via"], "wall_s": {"surrogate": t_sur, "pybullet": t_bul},
-        "pybullet_control_steps": bullet_steps, "robot": robot.to_dict(),
+        "pybullet_control_steps": bullet_steps, "robot": robot.to_dict(), "code_version": code_version(),
         "records": [{"episode": e, "agent": i,
                      "surrogate": str(outcomes(sur["arrived"], sur["collided"])[e, i]),
                      "surrogate_steps": int(sur["steps"][e, i]),
@@ -476,6 +476,29 @@ def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = 
                     for e in range(episodes) for i in range(a)],
     })
     return cmp
+
+
+def code_version() -> dict:
+    """git commit, uncommitted files and source hashes of lstp_jax and pybullet_check (so a result
+    can be matched to the code that produced it: both packages change during development)."""
+    import hashlib
+    import subprocess
+    root = Path(__file__).resolve().parents[1]
+    out: dict[str, Any] = {}
+    try:
+        out["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                       timeout=10).stdout.strip()
+        st = subprocess.run(["git", "status", "--porcelain", "--", "lstp_jax", "pybullet_check"], cwd=root,
+                            capture_output=True, text=True, timeout=10).stdout
+        out["dirty"] = [ln[3:] for ln in st.splitlines() if ln.strip()]
+    except Exception:  # pragma: no cover - no git
+        pass
+    h = {}
+    for pkg in ("lstp_jax", "pybullet_check"):
+        for f in sorted((root / pkg).glob("*.py")):
+            h[f"{pkg}/{f.name}"] = hashlib.sha256(f.read_bytes()).hexdigest()[:12]
+    out["source_sha256"] = h
+    return out
 
 
 def _finite(o):
