@@ -5,25 +5,31 @@ no ``lax.cond``). Every footprint is a rotated rectangle of half-extents (hx, hy
 disk of radius r (see ``lstp_jax.types``), with ``r == 0 or hy == 0``: a box (r == 0), a
 stadium (hy == 0, hx > 0) or a disk (hx == hy == 0).
 
-Ray casting (``lidar_scan``, ``ray_obstacles``) is split in two stages so the inner
-(ray x footprint) loop is only multiply-adds, compares, two divisions and one square root:
+Ray casting (``lidar_scan``, ``ray_obstacles``) is split in two stages so that the inner
+(ray x footprint) loop is only multiply-adds, compares and selects, two divisions and one
+square root, with no trigonometry:
 
 1. per (origin, footprint), ``_prepare``: the origin in the footprint frame, reflected into the
-   first quadrant (the footprint is symmetric about both local axes), so the origin is at
-   (X0, Y0) >= 0; the coefficients that turn a world direction (cos, sin) into the reflected
-   local direction; the numerators of the two candidate faces and the cap-circle constants;
+   first quadrant (the footprint is symmetric about both local axes), so it sits at
+   (x0, y0) >= 0; the coefficients that turn a beam direction into the reflected local
+   direction (for ``lidar_scan`` the robot heading is folded in too, so beams enter as the
+   per-beam constants cos / sin of the beam angle); the numerators of the two candidate faces;
    and whether the origin is inside the footprint (then every ray from it reads 0);
-2. per (ray, footprint), ``_hit``: the first hit of the convex footprint from outside is one of
-   * the face y = Y (Y = hy + r) at t_y = (Y0 - Y) / -u_y, when it lands within |x| <= hx
-     (the flat side of a box or stadium);
-   * the face x = hx of a box at t_x = (X0 - hx) / -u_x, when it lands within |y| <= Y;
+2. per (ray, footprint), ``_hit``: from outside, the first hit of the convex footprint is one of
+   * the face y = Y (Y = hy + r) at t_y = (Y - y0) / u_y, if it lands within |x| <= hx
+     (the flat side of a box or a stadium);
+   * the face x = hx of a box at t_x = (hx - x0) / u_x, if it lands within |y| <= Y;
    * for r > 0, the cap circle of radius r at (+-hx, 0), the sign taken from the axial
-     coordinate where the ray enters the slab |y| <= Y (it can only enter the stadium
-     through that cap: the same argument as Inigo Quilez's capsule intersector).
+     coordinate where the ray enters the slab |y| <= Y (a ray can only enter the stadium
+     through that cap; the same argument as Inigo Quilez's capsule intersector). The
+     discriminant is r^2 - (perpendicular distance of the centre)^2, which has no cancellation
+     of two large terms (about 6x smaller float32 error than b^2 - c at 4 m).
 
-The inner loop runs over footprints as an unrolled chain of element-wise minima on arrays with
-the rays (beams) as the minor axis, which XLA fuses into one vectorised loop; a min-reduction
-over a footprint axis is many times slower on CPU (measured: see ``docs/benchmarks.md``).
+The footprint loop is a ``fori_loop`` over groups of ``_GROUP`` footprints (unrolled inside)
+on arrays with the beams as the minor axis, padded to a multiple of 8 lanes. On XLA:CPU this
+layout matters (see ``docs/benchmarks.md``): a min-reduction over a footprint axis is many
+times slower, and a fully unrolled chain gets fused into its consumers inside the env step and
+recomputed there (e.g. once per stacked frame).
 A ray whose origin lies inside a footprint (or another robot's disk) reads 0.
 """
 from __future__ import annotations
@@ -34,8 +40,8 @@ import jax.numpy as jnp
 from .types import Obstacles
 
 _BIG = 1e9
-import os
-_GROUP = int(os.environ.get("GEO_GROUP", "5"))  # primitives per unrolled group of the first-hit loop
+_GROUP = 5  # footprints per unrolled group of the first-hit loop (35 = 7 x 5, 30 = 6 x 5)
+_LANES = 8  # beams are padded to a multiple of this (no scalar remainder loop)
 
 
 def _local(points: jax.Array, obs: Obstacles):
@@ -86,7 +92,7 @@ def _prepare(ox: jax.Array, oy: jax.Array, obs: Obstacles) -> tuple[dict, jax.Ar
     """Per (origin, footprint) terms of ``_hit``; ``ox, oy`` broadcast against ``obs`` leaves.
 
     Returns (terms, inside): a dict of arrays of the broadcast shape, and whether the origin is
-    inside the footprint. Padding footprints never hit and are never "inside".
+    inside the footprint. Padding footprints never hit and are never inside.
     """
     cx, cy = obs.pos[..., 0], obs.pos[..., 1]
     cm, sm = jnp.cos(obs.yaw), jnp.sin(obs.yaw)
@@ -95,70 +101,78 @@ def _prepare(ox: jax.Array, oy: jax.Array, obs: Obstacles) -> tuple[dict, jax.Ar
     dx, dy = ox - cx, oy - cy
     lx = cm * dx + sm * dy  # origin in the footprint frame
     ly = -sm * dx + cm * dy
-    sx = jnp.where(lx < 0, -1.0, 1.0)  # reflect into the first quadrant
-    sy = jnp.where(ly < 0, -1.0, 1.0)
+    one = jnp.ones_like(lx)
+    sx = jnp.where(lx < 0, -one, one)  # reflect into the first quadrant
+    sy = jnp.where(ly < 0, -one, one)
     x0, y0 = jnp.abs(lx), jnp.abs(ly)
     ys = hy + r  # half-width of the slab |y| <= ys
-    ny = y0 - ys  # > 0: outside the slab, the face y = ys faces the origin
+    ny = y0 - ys
+    out_y = ny > 0  # outside the slab: the face y = ys faces the origin
     has_r = valid & (r > 0)
     r2 = r * r
-    c_pos = (x0 - hx) ** 2 + y0 ** 2 - r2  # |origin - cap centre|^2 - r^2 for the caps at +-hx
-    c_neg = (x0 + hx) ** 2 + y0 ** 2 - r2
-    inside = valid & (((ny <= 0) & (x0 <= hx)) | (has_r & (c_pos < 0)))
+    inside = valid & ((~out_y & (x0 <= hx)) | (has_r & ((x0 - hx) ** 2 + y0 ** 2 < r2)))
     is_box = valid & (r <= 0)
     terms = {
-        # reflected local direction: ux = ax cb + bx sb, uy = ay cb + by sb
+        # reflected local direction of a ray with direction (cb, sb): (ax cb + bx sb, ay cb + by sb)
         "ax": sx * cm, "bx": sx * sm, "ay": -sy * sm, "by": sy * cm,
-        "x0": x0, "y0": y0, "ny": ny,
-        "hb": jnp.where(valid, hx, -1.0),  # body-face extent (-1: never)
-        "hx": hx, "ys": ys,
-        "nx": jnp.where(is_box & (x0 > hx), x0 - hx, _BIG),  # box face x = hx numerator
-        "c_pos": jnp.where(has_r, c_pos, _BIG), "c_neg": jnp.where(has_r, c_neg, _BIG),
+        "x0": x0, "y0": y0,
+        "nny": -ny,  # -(y0 - ys): t_y = nny / uy
+        "hb": jnp.where(valid & out_y, hx, -1.0),  # body-face extent (-1: never)
+        "in_y": ~out_y,  # the origin is inside the slab |y| <= ys
+        "x0p": x0 - hx, "x0m": x0 + hx, "ys": ys,
+        "nnx": jnp.where(is_box & (x0 > hx), hx - x0, -_BIG),  # t_x = nnx / ux
+        "r2": jnp.where(has_r, r2, -1.0),  # no cap: never hit
     }
     return terms, inside
 
 
-def _hit(p: dict, cb: jax.Array, sb: jax.Array) -> jax.Array:
-    """First-hit distance (no inside test) of rays with world direction (cb, sb) against the
-    prepared footprints ``p`` (broadcasting); _BIG where missed."""
+def _hit(p: dict, cb: jax.Array, sb: jax.Array, t: jax.Array) -> jax.Array:
+    """min(t, first hit) of rays with direction (cb, sb) against the prepared footprints ``p``
+    (broadcasting), ignoring origins inside (the caller zeroes those). Minima are written as
+    compare + select: XLA's NaN-propagating ``minimum`` costs two more instructions."""
     ux = p["ax"] * cb + p["bx"] * sb
     uy = p["ay"] * cb + p["by"] * sb
     x0, y0 = p["x0"], p["y0"]
-    out_y = p["ny"] > 0
-    # flat face y = ys
-    ty = p["ny"] / (-uy)
+    ty = p["nny"] / uy
     ax_y = x0 + ty * ux
-    body = out_y & (ty > 0) & (jnp.abs(ax_y) <= p["hb"])
-    # cap circle on the side where the ray enters the slab |y| <= ys
-    right = jnp.where(out_y, ax_y, x0) >= 0
-    shx = jnp.where(right, p["hx"], -p["hx"])
-    b = (x0 - shx) * ux + y0 * uy
-    h = b * b - jnp.where(right, p["c_pos"], p["c_neg"])
-    tc = -b - jnp.sqrt(jnp.maximum(h, 0.0))
-    cap = (h >= 0) & (b < 0)
-    # box face x = hx
-    tx = p["nx"] / (-ux)
-    face_x = (tx > 0) & (jnp.abs(y0 + tx * uy) <= p["ys"])
-    t = jnp.where(body, ty, _BIG)
-    t = jnp.minimum(t, jnp.where(cap, tc, _BIG))
-    return jnp.minimum(t, jnp.where(face_x, tx, _BIG))
+    t = jnp.where((ty > 0) & (jnp.abs(ax_y) <= p["hb"]) & (ty < t), ty, t)
+    right = (ax_y >= 0) | p["in_y"]  # which cap
+    ocx = jnp.where(right, p["x0p"], p["x0m"])
+    b = ocx * ux + y0 * uy
+    cr = ocx * uy - y0 * ux  # distance of the cap centre from the ray line (signed)
+    h = p["r2"] - cr * cr  # = b^2 - |oc|^2 + r^2, without the cancellation of two large terms
+    tc = -b - jnp.sqrt(jnp.where(h > 0, h, 0.0))
+    t = jnp.where((h >= 0) & (b < 0) & (tc < t), tc, t)
+    tx = p["nnx"] / ux
+    return jnp.where((tx > 0) & (jnp.abs(y0 + tx * uy) <= p["ys"]) & (tx < t), tx, t)
+
+
+def _heading(terms: dict, cy, sy) -> dict:
+    """Fold a robot heading (cos, sin) into the direction coefficients, so ``_hit`` takes beam
+    directions relative to the heading: world (cb', sb') = R(yaw) (cb, sb)."""
+    ax, bx, ay, by = terms["ax"], terms["bx"], terms["ay"], terms["by"]
+    return dict(terms, ax=ax * cy + bx * sy, bx=bx * cy - ax * sy, ay=ay * cy + by * sy, by=by * cy - ay * sy)
 
 
 def _prepare_disks(ox, oy, cx, cy, radius, mask) -> tuple[dict, jax.Array]:
+    """Per (origin, disk) terms of ``_hit_disks`` and whether the origin is inside the disk."""
     dx, dy = ox - cx, oy - cy
     c = dx * dx + dy * dy - radius * radius
-    return {"dx": dx, "dy": dy, "c": jnp.where(mask, c, _BIG)}, mask & (c < 0)
+    r2 = jnp.broadcast_to(jnp.where(mask, radius * radius, -1.0), c.shape)
+    return {"dx": dx, "dy": dy, "r2": r2}, mask & (c < 0)
 
 
-def _hit_disks(p: dict, cb: jax.Array, sb: jax.Array) -> jax.Array:
+def _hit_disks(p: dict, cb: jax.Array, sb: jax.Array, t: jax.Array) -> jax.Array:
+    """min(t, first hit) of rays with direction (cb, sb) against prepared disks."""
     b = p["dx"] * cb + p["dy"] * sb
-    h = b * b - p["c"]
-    t = -b - jnp.sqrt(jnp.maximum(h, 0.0))
-    return jnp.where((h >= 0) & (b < 0), t, _BIG)
+    cr = p["dx"] * sb - p["dy"] * cb
+    h = p["r2"] - cr * cr
+    tc = -b - jnp.sqrt(jnp.where(h > 0, h, 0.0))
+    return jnp.where((h >= 0) & (b < 0) & (tc < t), tc, t)
 
 
 def _min_over(hit, terms: dict, cb: jax.Array, sb: jax.Array, init: jax.Array) -> jax.Array:
-    """min(init, min_m hit(terms[..., m:m+1], cb, sb)) over the primitives m (last axis of the
+    """Fold ``hit(terms[..., m:m+1], cb, sb, t)`` over the primitives m (last axis of the
     ``terms``, broadcasting against the last axis of (cb, sb); padded to whole groups with
     primitives that never hit).
 
@@ -168,11 +182,12 @@ def _min_over(hit, terms: dict, cb: jax.Array, sb: jax.Array, init: jax.Array) -
     """
     n = next(iter(terms.values())).shape[-1]
     groups = -(-n // _GROUP)
+    init = init.astype(jnp.result_type(cb, sb, *(v for v in terms.values() if v.dtype != bool)))
 
     def group(g, t):
         sl = {k: jax.lax.dynamic_slice_in_dim(v, g * _GROUP, _GROUP, axis=-1) for k, v in terms.items()}
         for m in range(_GROUP):
-            t = jnp.minimum(t, hit({k: v[..., m:m + 1] for k, v in sl.items()}, cb, sb))
+            t = hit({k: v[..., m:m + 1] for k, v in sl.items()}, cb, sb, t)
         return t
 
     return jax.lax.fori_loop(0, groups, group, init)
@@ -239,23 +254,29 @@ def lidar_scan(pos: jax.Array, yaw: jax.Array, obs: Obstacles, beam_angles: jax.
     num_agents = pos.shape[0]
     if visible is None:
         visible = jnp.ones((num_agents,), bool)
-    ang = yaw[:, None] + beam_angles[None, :]
-    cb, sb = jnp.cos(ang), jnp.sin(ang)  # (A, B): beams are the minor axis
+    nb = beam_angles.shape[0]
+    pad = -nb % _LANES
+    ba = jnp.concatenate([beam_angles, jnp.zeros((pad,), beam_angles.dtype)]) if pad else beam_angles
+    cb, sb = jnp.cos(ba)[None, :], jnp.sin(ba)[None, :]  # (1, B): beam directions in the robot frame
+    cy, sy = jnp.cos(yaw)[:, None], jnp.sin(yaw)[:, None]  # (A, 1)
     ox, oy = pos[:, 0:1], pos[:, 1:2]  # (A, 1)
     if broad_phase_k and broad_phase_k < obs.count:
         o = jax.vmap(lambda p: nearest_k(obs, p, broad_phase_k))(pos)  # (A, K)
     else:
         o = jax.tree.map(lambda a: a[None], obs)  # (1, M)
     terms, inside = _prepare(ox, oy, _pad_obstacles(o))  # (A, M)
-    t = _min_over(_hit, terms, cb, sb, jnp.full(cb.shape, _BIG, cb.dtype))
+    terms = _heading(terms, cy, sy)
+    t = _min_over(_hit, terms, cb, sb, jnp.full((num_agents, nb + pad), _BIG, cb.dtype))
     blocked = jnp.any(inside, axis=-1)
     if num_agents > 1:  # the other robots' disks
         not_self = _pad_last(~jnp.eye(num_agents, dtype=bool) & visible[None, :], num_agents, False)
         px, py = (_pad_last(pos[None, :, i], num_agents, 0.0) for i in (0, 1))
         dterms, dinside = _prepare_disks(ox, oy, px, py, robot_radius, not_self)
+        dx, dy = dterms["dx"], dterms["dy"]  # origin - centre, rotated into the robot frame
+        dterms = {"dx": dx * cy + dy * sy, "dy": dy * cy - dx * sy, "r2": dterms["r2"]}
         t = _min_over(_hit_disks, dterms, cb, sb, t)
         blocked = blocked | jnp.any(dinside, axis=-1)
-    return jnp.clip(jnp.where(blocked[:, None], 0.0, t), 0.0, max_range)
+    return jnp.clip(jnp.where(blocked[:, None], 0.0, t[:, :nb]), 0.0, max_range)
 
 
 def clearance(pos: jax.Array, obs: Obstacles, robot_radius: float,
