@@ -92,6 +92,11 @@ def test_scene_parity_bodies_poses_and_aabbs(scene10, world10):
     np.testing.assert_allclose(w.heights(), RobotParams().wheel_radius, atol=1e-3)
 
 
+@jax.jit
+def _ray_ref(origins, dirs, obstacles):
+    return jax.vmap(lambda o, u: ray_obstacles(o, u[None], obstacles)[0])(origins, dirs)
+
+
 @pytest.mark.parametrize("shape", SHAPES)
 def test_footprint_by_rays(shape):
     """Rays from a ring around one obstacle hit its 2D footprint where lstp_jax says (< 2 mm)."""
@@ -108,8 +113,7 @@ def test_footprint_by_rays(shape):
         p1 = np.concatenate([origin + 5.0 * dirs, np.full((72, 1), zl)], 1)
         res = pb.rayTestBatch(p0.tolist(), p1.tolist(), physicsClientId=w.cid)
         t_pb = np.array([r[2] * 5.0 if r[0] >= 0 else np.inf for r in res])
-        t_ref = np.array([float(ray_obstacles(jnp.asarray(o, jnp.float32), jnp.asarray(u[None], jnp.float32),
-                                              scene.obstacles)[0]) for o, u in zip(origin, dirs)])
+        t_ref = np.asarray(_ray_ref(jnp.asarray(origin, jnp.float32), jnp.asarray(dirs, jnp.float32), scene.obstacles))
         assert np.isfinite(t_pb).all()
         np.testing.assert_allclose(t_pb, t_ref, atol=2e-3)
     finally:
