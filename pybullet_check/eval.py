@@ -59,6 +59,7 @@ from lstp_jax import sensor
 from lstp_jax.config import Config, preset
 from lstp_jax.dynamics import command_from_action
 from lstp_jax.geometry import clearance
+from lstp_jax.metrics import wilson_interval
 from lstp_jax.types import Scene
 
 from .robot import RobotParams
@@ -334,16 +335,6 @@ def outcomes(arrived: np.ndarray, collided: np.ndarray) -> np.ndarray:
     return out
 
 
-def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    if n <= 0:
-        return (math.nan, math.nan)
-    p = k / n
-    den = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / den
-    h = z / den * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return (max(0.0, c - h), min(1.0, c + h))
-
-
 def summarize(res: dict) -> dict:
     out = outcomes(res["arrived"], res["collided"]).ravel()
     steps = np.asarray(res["steps"]).ravel()
@@ -352,7 +343,7 @@ def summarize(res: dict) -> dict:
     for key, o in (("SR", "success"), ("CR", "collision"), ("TR", "trap")):
         k = int((out == o).sum())
         s[key] = 100.0 * k / n
-        lo, hi = wilson(k, n)
+        lo, hi = wilson_interval(k, n)
         s[key + "_ci"] = [100 * lo, 100 * hi]
     succ = steps[out == "success"]
     s["AS"] = float(succ.mean()) if len(succ) else math.nan
