@@ -274,6 +274,7 @@ class Config:
 
 PRESETS: dict[str, Config] = {
     "single-5": Config(name="single-5", world=WorldConfig(arena=(8.0, 8.0), num_agents=1, num_obstacles=5)),
+    "single-15": Config(name="single-15", world=WorldConfig(arena=(8.0, 8.0), num_agents=1, num_obstacles=15)),
     "single-30": Config(name="single-30", world=WorldConfig(arena=(8.0, 8.0), num_agents=1, num_obstacles=30)),
     "multi-10": Config(name="multi-10", world=WorldConfig(arena=(10.0, 10.0), num_agents=10, num_obstacles=35)),
 }
@@ -281,7 +282,8 @@ PRESETS: dict[str, Config] = {
 
 
 def preset(name: str) -> Config:
-    """Return a preset config: ``single-5``, ``single-30`` or ``multi-10``."""
+    """Return a preset config: ``single-5``, ``single-30`` or ``multi-10`` (SPEC §4), or
+    ``single-15``, an optional intermediate curriculum stage (not in the spec)."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; known presets: {sorted(PRESETS)}")
     return PRESETS[name].validate()

@@ -27,8 +27,8 @@ from flax import struct
 from . import dynamics, reward as reward_mod, sensor
 from .config import Config
 from .geometry import clearance, footprint_sdf
-from .replay import ReplayBuffer, Snapshot, init_buffer, restore_target, select, write
-from .scenario import load_scene, pick, sample_scene
+from .replay import ReplayBuffer, Snapshot, init_buffer, restore_target, write
+from .scenario import load_scene, sample_scene
 from .types import Observation, Scene
 
 
@@ -121,6 +121,16 @@ class NavEnv:
 
     def step_core(self, key: jax.Array, state: EnvState, cmd: jax.Array):
         """The step without the scene re-draw at truncation; ``info["final_obs"]`` is its obs."""
+        mid = self._move(key, state, cmd)
+        if self.config.episode.mode == "train":
+            need = mid["respawned"] | mid["new_goal"]
+            draw = lambda m: self._respawn(m, state.scene, sequential=False)
+            draw_seq = lambda m: self._respawn(m, state.scene, sequential=True)
+            mid = jax.lax.cond(jnp.sum(need) >= 2, draw_seq, draw, mid)
+        return self._finish(state, mid)
+
+    def _move(self, key: jax.Array, state: EnvState, cmd: jax.Array) -> dict:
+        """Steps 1-4 of ``step_core`` up to (not including) the re-spawn / new-goal draws."""
         cfg = self.config
         rb, dyn, rw = cfg.robot, cfg.dynamics, cfg.reward
         obs_geo = state.scene.obstacles
@@ -177,11 +187,12 @@ class NavEnv:
         truncated = jnp.broadcast_to(t >= cfg.episode.max_steps, arrived.shape)
         terminated = arrived | collided
 
-        # 4. local replay, re-spawn and new goals (training), or freezing (evaluation)
-        goal = state.goal
+        # 4. local replay (training); the re-spawn / new-goal draws are ``_respawn``'s
         collisions = state.collisions + collided.astype(jnp.int32)
         restored = jnp.zeros_like(collided)
         respawned = jnp.zeros_like(collided)
+        new_goal = jnp.zeros_like(collided)
+        back_frames = state.frames
         if train:
             rp = cfg.replay
             replay_arrival = arrived & (rp.on_arrival == "replay")
@@ -196,75 +207,115 @@ class NavEnv:
             yaw = jnp.where(restored, back.yaw, yaw)
             wheels = jnp.where(restored[:, None], back.wheels, wheels)
             vel = jnp.where(restored[:, None], back.vel, vel)
-            pos, yaw, goal, spawned_ok = self._respawn(k_spawn, state.scene, pos, yaw, goal, respawned, new_goal)
             wheels = jnp.where(respawned[:, None], 0.0, wheels)
             vel = jnp.where(respawned[:, None], 0.0, vel)
             collisions = jnp.where(respawned, 0, collisions)
-            active_next = active
-        else:
-            active_next = active & ~terminated & ~truncated
+            back_frames = back.frames
+        return dict(pos=pos, yaw=yaw, wheels=wheels, vel=vel, goal=state.goal, collisions=collisions,
+                    restored=restored, respawned=respawned, new_goal=new_goal, back_frames=back_frames,
+                    arrived=arrived, collided=collided, truncated=truncated, terminated=terminated,
+                    clr=clr, dist=dist, t=t, cmd=cmd, k_scan=k_scan, k_spawn=k_spawn)
+
+    def _finish(self, state: EnvState, mid: dict):
+        """Steps 5-6 of ``step_core``: sense at the final poses, reward, replay-buffer write."""
+        cfg = self.config
+        rb, rw = cfg.robot, cfg.reward
+        train = cfg.episode.mode == "train"
+        active = state.active
+        pos, yaw, goal = mid["pos"], mid["yaw"], mid["goal"]
+        restored, respawned = mid["restored"], mid["respawned"]
+        arrived, collided, terminated = mid["arrived"], mid["collided"], mid["terminated"]
+        truncated, t = mid["truncated"], mid["t"]
+        active_next = active if train else active & ~terminated & ~truncated
 
         # 5. sense at the final poses
-        z = sensor.scan(k_scan, pos, yaw, obs_geo, cfg.lidar, rb.radius)
+        z = sensor.scan(mid["k_scan"], pos, yaw, state.scene.obstacles, cfg.lidar, rb.radius)
         frames = sensor.push_frame(state.frames, z)
         frames = jnp.where(respawned[:, None, None], sensor.fill_frames(z, cfg.lidar.frames), frames)
         if train:
-            frames = jnp.where(restored[:, None, None], back.frames, frames)
+            frames = jnp.where(restored[:, None, None], mid["back_frames"], frames)
         frames = jnp.where(active[:, None, None], frames, state.frames)
 
         # 6. reward (scan-based terms only for agents whose pose was not reset)
-        r = reward_mod.reward(state.dist, dist, z, cmd[:, 1], arrived, collided, cfg.lidar, rw)
+        r = reward_mod.reward(state.dist, mid["dist"], z, mid["cmd"][:, 1], arrived, collided, cfg.lidar, rw)
         r = jnp.where(active, r, 0.0)
         dist_next = jnp.linalg.norm(goal - pos, axis=-1)
 
         buffer = state.buffer
         if train:
-            snap = Snapshot(pos=pos, yaw=yaw, wheels=wheels, vel=vel, frames=frames)
+            snap = Snapshot(pos=pos, yaw=yaw, wheels=mid["wheels"], vel=mid["vel"], frames=frames)
             buffer = write(buffer, t, snap, restored | respawned)
 
         ep_steps = state.ep_steps + active.astype(jnp.int32)
         info = {
             "arrived": arrived, "collided": collided, "truncated": truncated & active,
-            "terminated": terminated, "clearance": clr, "restored": restored, "respawned": respawned,
-            "active": active_next, "ep_steps": ep_steps, "cmd": cmd,
+            "terminated": terminated, "clearance": mid["clr"], "restored": restored, "respawned": respawned,
+            "active": active_next, "ep_steps": ep_steps, "cmd": mid["cmd"],
         }
         ep_steps = jnp.where(terminated, 0, ep_steps) if train else ep_steps
-        new_state = EnvState(scene=state.scene, pos=pos, yaw=yaw, wheels=wheels, vel=vel, frames=frames,
-                             goal=goal, dist=dist_next, t=t, active=active_next, collisions=collisions,
-                             buffer=buffer, ep_steps=ep_steps)
+        new_state = EnvState(scene=state.scene, pos=pos, yaw=yaw, wheels=mid["wheels"], vel=mid["vel"],
+                             frames=frames, goal=goal, dist=dist_next, t=t, active=active_next,
+                             collisions=mid["collisions"], buffer=buffer, ep_steps=ep_steps)
         obs = _observe(new_state, cfg.lidar.goal_clip)
         done = terminated | truncated
         info["final_obs"] = obs
         return new_state, obs, r, done, info
 
-    def _respawn(self, key, scene: Scene, pos, yaw, goal, respawn, new_goal):
-        """Sequentially (over agents) re-draw starts for ``respawn`` and goals for both masks."""
+    def _respawn(self, mid: dict, scene: Scene, sequential: bool) -> dict:
+        """Re-draw starts for ``mid["respawned"]`` and goals for them and for ``mid["new_goal"]``.
+
+        Each draw is a uniformly random pool point that keeps ``start_separation`` to the other
+        agents' positions (starts) or goals (goals) and ``min_goal_distance`` from the agent's
+        own start. ``sequential=True`` draws agent by agent (a ``lax.scan``), so each draw sees
+        the ones before it; ``sequential=False`` draws all agents at once, which gives exactly
+        the same result whenever at most one agent needs a draw (both use the same random
+        numbers) and is ~10x cheaper. ``step_core`` / ``batch_step_command`` pick the
+        vectorised form unless two or more agents of one environment need a draw in one step.
+        """
         w = self.config.world
         pool, pool_valid = scene.pool, scene.pool_valid
+        px, py = pool[:, 0], pool[:, 1]
         sep2, far2 = w.start_separation ** 2, w.min_goal_distance ** 2
-        a = pos.shape[0]
-        keys = jax.random.split(key, a * 3).reshape(a, 3, -1)
+        pos, yaw, goal = mid["pos"], mid["yaw"], mid["goal"]
+        respawn, need_goal = mid["respawned"], mid["respawned"] | mid["new_goal"]
+        a, p = pos.shape[0], pool.shape[0]
+        k_s, k_y, k_g = jax.random.split(mid["k_spawn"], 3)
+        prio_s = jax.random.uniform(k_s, (a, p))
+        prio_g = jax.random.uniform(k_g, (a, p))
+        yaw_draw = jax.random.uniform(k_y, (a,), minval=-jnp.pi, maxval=jnp.pi)
 
-        def body(carry, i):
-            pos, yaw, goal, ok_all = carry
-            k1, k2, k3 = keys[i]
-            others = jnp.arange(a) != i
-            d_agents = jnp.sum((pool[:, None, :] - pos[None]) ** 2, -1)  # (P, A)
-            avail = pool_valid & jnp.all(jnp.where(others[None], d_agents >= sep2, True), -1)
-            idx, ok_s = pick(k1, avail)
-            new_p = jnp.where(respawn[i], pool[idx], pos[i])
-            new_y = jnp.where(respawn[i], jax.random.uniform(k2, (), minval=-jnp.pi, maxval=jnp.pi), yaw[i])
-            d_goals = jnp.sum((pool[:, None, :] - goal[None]) ** 2, -1)
-            avail_g = (pool_valid & (jnp.sum((pool - new_p) ** 2, -1) >= far2)
-                       & jnp.all(jnp.where(others[None], d_goals >= sep2, True), -1))
-            gidx, ok_g = pick(k3, avail_g)
-            need_goal = respawn[i] | new_goal[i]
-            new_g = jnp.where(need_goal, pool[gidx], goal[i])
-            ok = ok_all & (~respawn[i] | ok_s) & (~need_goal | ok_g)
-            return (pos.at[i].set(new_p), yaw.at[i].set(new_y), goal.at[i].set(new_g), ok), None
+        def d2(xy):  # (P, A) squared distances from every pool point to the points xy (A, 2)
+            return (px[:, None] - xy[None, :, 0]) ** 2 + (py[:, None] - xy[None, :, 1]) ** 2
 
-        (pos, yaw, goal, ok), _ = jax.lax.scan(body, (pos, yaw, goal, jnp.asarray(True)), jnp.arange(a))
-        return pos, yaw, goal, ok
+        def pick(prio, avail):  # (..., P) -> index of the available point of highest priority
+            idx = jnp.argmax(jnp.where(avail, prio, -1.0), axis=-1)
+            return idx
+
+        if sequential:
+            def body(carry, i):
+                pos, yaw, goal = carry
+                others = jnp.arange(a) != i
+                avail = pool_valid & jnp.all(jnp.where(others[None], d2(pos) >= sep2, True), -1)
+                new_p = jnp.where(respawn[i], pool[pick(prio_s[i], avail)], pos[i])
+                new_y = jnp.where(respawn[i], yaw_draw[i], yaw[i])
+                own = (px - new_p[0]) ** 2 + (py - new_p[1]) ** 2 >= far2
+                avail_g = pool_valid & own & jnp.all(jnp.where(others[None], d2(goal) >= sep2, True), -1)
+                new_g = jnp.where(need_goal[i], pool[pick(prio_g[i], avail_g)], goal[i])
+                return (pos.at[i].set(new_p), yaw.at[i].set(new_y), goal.at[i].set(new_g)), None
+
+            (pos, yaw, goal), _ = jax.lax.scan(body, (pos, yaw, goal), jnp.arange(a))
+        else:
+            others = ~jnp.eye(a, dtype=bool)  # (A agent, A other)
+            sep_ok = d2(pos) >= sep2  # (P, A other)
+            avail = pool_valid[None] & jnp.all(jnp.where(others[:, None, :], sep_ok[None], True), -1)  # (A, P)
+            new_p = jnp.where(respawn[:, None], pool[pick(prio_s, avail)], pos)
+            own = (px[None] - new_p[:, :1]) ** 2 + (py[None] - new_p[:, 1:]) ** 2 >= far2  # (A, P)
+            sep_g = d2(goal) >= sep2
+            avail_g = pool_valid[None] & own & jnp.all(jnp.where(others[:, None, :], sep_g[None], True), -1)
+            goal = jnp.where(need_goal[:, None], pool[pick(prio_g, avail_g)], goal)
+            yaw = jnp.where(respawn, yaw_draw, yaw)
+            pos = new_p
+        return dict(mid, pos=pos, yaw=yaw, goal=goal)
 
     # -- many environments -------------------------------------------------------------------
     def batch_reset(self, key: jax.Array, num_envs: int) -> tuple[EnvState, Observation]:
@@ -279,9 +330,18 @@ class NavEnv:
     def batch_step_command(self, key: jax.Array, state: EnvState, cmd: jax.Array):
         num_envs = cmd.shape[0]
         k_step, k_reset = jax.random.split(key)
-        state, obs, rew, done, info = jax.vmap(self.step_core)(jax.random.split(k_step, num_envs), state, cmd)
         if self.config.episode.mode != "train":
-            return state, obs, rew, done, info
+            return jax.vmap(self.step_core)(jax.random.split(k_step, num_envs), state, cmd)
+        # step_core, with its re-spawn draws moved out of the vmap: skipped on steps where no
+        # agent needs one, vectorised over agents unless two agents of one environment do
+        mid = jax.vmap(self._move)(jax.random.split(k_step, num_envs), state, cmd)
+        need = mid["respawned"] | mid["new_goal"]
+        draw = lambda m: jax.vmap(lambda mm, sc: self._respawn(mm, sc, sequential=False))(m, state.scene)
+        draw_seq = lambda m: jax.vmap(lambda mm, sc: self._respawn(mm, sc, sequential=True))(m, state.scene)
+        mid = jax.lax.cond(jnp.any(need),
+                           lambda m: jax.lax.cond(jnp.any(jnp.sum(need, -1) >= 2), draw_seq, draw, m),
+                           lambda m: m, mid)
+        state, obs, rew, done, info = jax.vmap(self._finish)(state, mid)
         trunc = info["truncated"][:, 0] | (state.t >= self.config.episode.max_steps)
 
         def redraw(args):

@@ -81,6 +81,8 @@ class TrainConfig:
     keep_checkpoints: int = 3
     net_hidden: int = 256
     """hidden size of the encoder (SPEC: 256)"""
+    init_log_std: float = 0.0
+    """initial value of the policy's learned log-std, both action dims (SPEC: 0)"""
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(rollout_len=64))
     """PPO settings (SPEC §8 defaults except a shorter rollout for the embedded default)"""
     devices: int = 0
@@ -109,6 +111,8 @@ class TrainConfig:
         need(self.checkpoint_every >= 1, "checkpoint_every", self.checkpoint_every, ">= 1")
         need(self.net_hidden >= 4 and self.net_hidden % 4 == 0, "net_hidden", self.net_hidden,
              "a multiple of 4 (attention heads) >= 4")
+        need(math.isfinite(self.init_log_std) and -5.0 <= self.init_log_std <= 2.0, "init_log_std",
+             self.init_log_std, "[-5, 2]")
         need(self.devices >= 0, "devices", self.devices, ">= 0")
         self.ppo.validate()
         return self
@@ -175,7 +179,7 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
     if cfg.resume:
         saved = load_saved_config(cfg.resume)
         for k in ("policy", "net_hidden", "num_envs", "num_envs_multi", "stages", "ppo", "control_hz", "noise",
-                  "reward", "max_steps", "num_obstacles", "seed"):
+                  "reward", "max_steps", "num_obstacles", "seed", "init_log_std"):
             if getattr(saved, k) != getattr(cfg, k):
                 raise ValueError(f"--resume {cfg.resume}: --{k.replace('_', '-')} = {getattr(cfg, k)!r} differs from "
                                  f"the run's {getattr(saved, k)!r}; only schedule fields (total steps, curriculum "
@@ -204,6 +208,8 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
         print(f"resumed {run} at update {update} ({agent_steps} agent-steps, stage {stage.name})", flush=True)
     else:
         runner = stage.trainer.init(jax.random.fold_in(key, stage_idx))
+        if cfg.init_log_std != 0.0:
+            runner = runner.replace(params=with_log_std(runner.params, cfg.init_log_std))
         (run / "config.json").write_text(json.dumps(
             {"train": cfg.to_dict(), "env": stage.env_config.to_dict()}, indent=2, default=str))
         _truncate_csv(run / "metrics.csv", 0)
@@ -302,6 +308,15 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
         if tb is not None:
             tb.close()
     return run
+
+
+def with_log_std(params, value: float):
+    """``params`` with the policy's log-std parameter set to ``value`` (every action dim)."""
+    inner = dict(params["params"])
+    if "log_std" not in inner:
+        raise ValueError("the network has no top-level 'log_std' parameter")
+    inner["log_std"] = jnp.full_like(inner["log_std"], value)
+    return {**params, "params": inner}
 
 
 def load_saved_config(run: str | Path) -> TrainConfig:

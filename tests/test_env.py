@@ -193,3 +193,64 @@ def test_truncation_redraws_scene():
     assert bool(info["truncated"][0]) and not bool(info["terminated"][0]) and bool(done[0])
     assert int(state.t) == 0
     assert not np.allclose(np.asarray(state.scene.obstacles.pos), obs0)
+
+
+def _respawn_case(env, key, respawned, new_goal):
+    state, _ = env.reset(key)
+    mid = dict(pos=state.pos, yaw=state.yaw, goal=state.goal, respawned=jnp.asarray(respawned),
+               new_goal=jnp.asarray(new_goal), k_spawn=jax.random.fold_in(key, 7))
+    par = env._respawn(mid, state.scene, sequential=False)
+    seq = env._respawn(mid, state.scene, sequential=True)
+    return state, par, seq
+
+
+def test_vectorised_respawn_equals_sequential_for_one_agent(multi):
+    env = multi[0]
+    rng = np.random.default_rng(0)
+    for trial in range(6):
+        i = int(rng.integers(10))
+        resp = np.zeros(10, bool)
+        ng = np.zeros(10, bool)
+        (resp if trial % 2 else ng)[i] = True
+        state, par, seq = _respawn_case(env, jax.random.PRNGKey(trial), resp, ng)
+        for k in ("pos", "yaw", "goal"):
+            np.testing.assert_array_equal(np.asarray(par[k]), np.asarray(seq[k]))
+        moved = np.any(np.asarray(par["goal"]) != np.asarray(state.goal), -1)
+        assert moved[i] and moved.sum() == 1  # only the agent that needed a draw got one
+
+
+def test_sequential_respawn_keeps_separation_for_many_agents(multi):
+    env = multi[0]
+    w = env.config.world
+    for trial in range(4):
+        resp = np.arange(10) % 2 == trial % 2  # five agents re-spawn at once
+        state, _, seq = _respawn_case(env, jax.random.PRNGKey(10 + trial), resp, ~resp)
+        pos, goal = np.asarray(seq["pos"]), np.asarray(seq["goal"])
+        dp = np.linalg.norm(pos[:, None] - pos[None], axis=-1) + 1e9 * np.eye(10)
+        dg = np.linalg.norm(goal[:, None] - goal[None], axis=-1) + 1e9 * np.eye(10)
+        assert dp.min() >= w.start_separation - 1e-5 and dg.min() >= w.start_separation - 1e-5
+        assert np.all(np.linalg.norm(goal - pos, axis=-1) >= w.min_goal_distance - 1e-5)
+        np.testing.assert_array_equal(pos[~resp], np.asarray(state.pos)[~resp])  # the others stay
+
+
+def test_batch_step_equals_vmapped_step_core_with_respawns():
+    """The batch path (re-spawn draws outside vmap, skipped when nobody needs one) gives exactly
+    what vmap(step_core) gives, over steps with zero, one and several re-spawns per env."""
+    env = NavEnv(preset("multi-10").override(robot={"dt": 1 / 15}, replay={"max_collisions": 0}))
+    e = 4
+    state, _ = env.batch_reset(jax.random.PRNGKey(0), e)
+
+    def body(st, k):
+        k1, k2 = jax.random.split(k)
+        cmd = jnp.stack([jnp.ones((e, 10)), jax.random.uniform(k1, (e, 10), minval=-3, maxval=3)], -1)
+        s1, _, r1, _, i1 = env.batch_step_command(k2, st, cmd)
+        k_step = jax.random.split(k2)[0]
+        s2, _, r2, _, _ = jax.vmap(env.step_core)(jax.random.split(k_step, e), st, cmd)
+        err = jax.tree.reduce(jnp.maximum, jax.tree.map(
+            lambda x, y: jnp.max(jnp.abs(x.astype(jnp.float32) - y.astype(jnp.float32))), (s1, r1), (s2, r2)))
+        return s1, (err, jnp.max(jnp.sum(i1["respawned"], -1)))
+
+    _, (err, most) = jax.jit(lambda st: jax.lax.scan(body, st, jax.random.split(jax.random.PRNGKey(1), 60)))(state)
+    assert float(err.max()) == 0.0
+    most = np.asarray(most)
+    assert (most == 0).any() and (most == 1).any() and (most >= 2).any()
