@@ -18,6 +18,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from . import rng
 from .config import DynamicsConfig, RobotConfig
 
 
@@ -82,8 +83,7 @@ def drive(key: jax.Array, wheels: jax.Array, cmd: jax.Array, robot: RobotConfig,
     target = wheel_targets(cmd, dyn.wheel_separation)
     step = dyn.wheel_accel_max * robot.dt
     new_wheels = wheels + jnp.clip(target - wheels, -step, step)
-    k1, k2 = jax.random.split(key)
-    eps = jnp.clip(dyn.slip_std * jax.random.normal(k1, new_wheels.shape), -dyn.slip_clip, dyn.slip_clip)
+    eps = jnp.clip(dyn.slip_std * rng.normal(key, 1, new_wheels.shape), -dyn.slip_clip, dyn.slip_clip)
     realised = new_wheels * (1.0 + eps)
-    lateral = dyn.lateral_slip_std * jax.random.normal(k2, new_wheels.shape[:-1])
+    lateral = dyn.lateral_slip_std * rng.normal(key, 2, new_wheels.shape[:-1])
     return new_wheels, body_velocity(realised, dyn.wheel_separation), lateral

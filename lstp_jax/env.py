@@ -24,9 +24,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from . import dynamics, reward as reward_mod, sensor
+from . import dynamics, reward as reward_mod, rng, sensor
 from .config import Config
-from .geometry import clearance, footprint_sdf
+from .geometry import clearance, disk_gap
 from .replay import ReplayBuffer, Snapshot, init_buffer, restore_target, write
 from .scenario import load_scene, sample_scene
 from .types import Observation, Scene
@@ -135,7 +135,7 @@ class NavEnv:
         rb, dyn, rw = cfg.robot, cfg.dynamics, cfg.reward
         obs_geo = state.scene.obstacles
         train = cfg.episode.mode == "train"
-        k_drive, k_scan, k_spawn = jax.random.split(key, 3)
+        k_drive, k_scan, k_spawn = rng.split(key, 3)
         active = state.active
         cmd = jnp.where(active[:, None], cmd, 0.0)
 
@@ -146,14 +146,7 @@ class NavEnv:
         lateral = jnp.where(active, lateral, 0.0)
 
         # 2. motion, cut at contact (bisection on the fraction of the step)
-        others = state.pos
-
-        def gap(p):
-            d_o = jnp.min(footprint_sdf(p, obs_geo), axis=-1) - rb.radius
-            dd = jnp.linalg.norm(p[:, None, :] - others[None, :, :], axis=-1)
-            dd = jnp.where(jnp.eye(p.shape[0], dtype=bool), 1e9, dd) - 2 * rb.radius
-            return jnp.minimum(d_o, jnp.min(dd, axis=-1))
-
+        gap = lambda p: disk_gap(p, state.pos, obs_geo, rb.radius)
         g0 = gap(state.pos)
         floor = jnp.minimum(g0, 0.0) - 1e-6  # never deepen an existing overlap
 
@@ -171,7 +164,7 @@ class NavEnv:
             return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
 
         lo, _ = jax.lax.fori_loop(0, dyn.collision_bisections, bisect,
-                                  (jnp.zeros_like(state.yaw), jnp.ones_like(state.yaw)))
+                                  (jnp.zeros_like(state.yaw), jnp.ones_like(state.yaw)), unroll=True)
         frac = jnp.where(blocked, lo, 1.0)
         frac = jnp.where(active, frac, 0.0)
         pos, yaw = pose_at(frac)
@@ -279,10 +272,10 @@ class NavEnv:
         pos, yaw, goal = mid["pos"], mid["yaw"], mid["goal"]
         respawn, need_goal = mid["respawned"], mid["respawned"] | mid["new_goal"]
         a, p = pos.shape[0], pool.shape[0]
-        k_s, k_y, k_g = jax.random.split(mid["k_spawn"], 3)
-        prio_s = jax.random.uniform(k_s, (a, p))
-        prio_g = jax.random.uniform(k_g, (a, p))
-        yaw_draw = jax.random.uniform(k_y, (a,), minval=-jnp.pi, maxval=jnp.pi)
+        k = mid["k_spawn"]
+        prio_s = rng.uniform(k, 1, (a, p))
+        prio_g = rng.uniform(k, 2, (a, p))
+        yaw_draw = rng.uniform(k, 3, (a,), minval=-jnp.pi, maxval=jnp.pi)
 
         def d2(xy):  # (P, A) squared distances from every pool point to the points xy (A, 2)
             return (px[:, None] - xy[None, :, 0]) ** 2 + (py[:, None] - xy[None, :, 1]) ** 2

@@ -279,6 +279,20 @@ def lidar_scan(pos: jax.Array, yaw: jax.Array, obs: Obstacles, beam_angles: jax.
     return jnp.clip(jnp.where(blocked[:, None], 0.0, t[:, :nb]), 0.0, max_range)
 
 
+def disk_gap(points: jax.Array, others: jax.Array, obs: Obstacles, robot_radius: float) -> jax.Array:
+    """Gap (A,) between robot ``i``'s disk at ``points[i]`` and the nearest footprint or other
+    robot's disk at ``others[j]`` (j != i); negative when they overlap.
+
+    The contact test of the motion bisection in ``lstp_jax.env`` (x / y kept apart: XLA:CPU
+    runs reductions over a trailing axis of size 2 as slow library calls)."""
+    d_obs = jnp.min(footprint_sdf(points, obs), axis=-1, initial=_BIG) - robot_radius
+    dx = points[:, None, 0] - others[None, :, 0]
+    dy = points[:, None, 1] - others[None, :, 1]
+    dd = jnp.where(jnp.eye(points.shape[0], dtype=bool), _BIG, dx * dx + dy * dy)
+    d_rob = jnp.sqrt(jnp.min(dd, axis=-1)) - 2.0 * robot_radius
+    return jnp.minimum(d_obs, d_rob)
+
+
 def clearance(pos: jax.Array, obs: Obstacles, robot_radius: float,
               present: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """Clearance of every robot disk: (to obstacles (A,), to other robots (A,)).

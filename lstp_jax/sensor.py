@@ -4,6 +4,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from . import rng
 from .config import LidarConfig
 from .geometry import lidar_scan
 from .types import Obstacles
@@ -20,11 +21,10 @@ def scan(key: jax.Array, pos: jax.Array, yaw: jax.Array, obs: Obstacles, lidar: 
     z = lidar_scan(pos, yaw, obs, beam_angles(lidar), lidar.max_range, robot_radius, visible,
                    lidar.broad_phase_k)
     if lidar.noise_std > 0:
-        k1, key = jax.random.split(key)
-        n = jnp.clip(lidar.noise_std * jax.random.normal(k1, z.shape), -lidar.noise_clip, lidar.noise_clip)
+        n = jnp.clip(lidar.noise_std * rng.normal(key, 1, z.shape), -lidar.noise_clip, lidar.noise_clip)
         z = z + n
     if lidar.dropout > 0:
-        z = jnp.where(jax.random.uniform(key, z.shape) < lidar.dropout, lidar.max_range, z)
+        z = jnp.where(rng.uniform(key, 2, z.shape) < lidar.dropout, lidar.max_range, z)
     return jnp.clip(z, 0.0, lidar.max_range)
 
 

@@ -254,3 +254,39 @@ def test_batch_step_equals_vmapped_step_core_with_respawns():
     assert float(err.max()) == 0.0
     most = np.asarray(most)
     assert (most == 0).any() and (most == 1).any() and (most >= 2).any()
+
+
+def test_replay_ring_restores_exact_states_under_random_driving():
+    """Many restores (also of states just after other restores and re-spawns) with a short
+    buffer: each restored state equals the recorded state of step t - count, frames included."""
+    n = 7
+    cfg = preset("single-30").override(world={"num_agents": 3}, robot={"dt": 1 / 15},
+                                       replay={"buffer_len": n, "max_collisions": 5})
+    env = NavEnv(cfg)
+    state, _ = env.reset(jax.random.PRNGKey(4))
+
+    def body(st, k):
+        k1, k2 = jax.random.split(k)
+        cmd = jnp.stack([jnp.full((3,), 1.0), jax.random.uniform(k1, (3,), minval=-3, maxval=3)], -1)
+        nxt, _, _, _, info = env.step_command(k2, st, cmd)
+        rec = (nxt.pos, nxt.yaw, nxt.wheels, nxt.vel, nxt.frames, st.buffer.count, info["restored"], info["respawned"])
+        return nxt, rec
+
+    _, (pos, yaw, wheels, vel, frames, count, restored, respawned) = jax.jit(
+        lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.PRNGKey(5), 400)))(state)
+    pos, yaw, wheels, vel, frames, count, restored, respawned = map(
+        np.asarray, (pos, yaw, wheels, vel, frames, count, restored, respawned))
+    hist = [(np.asarray(state.pos), np.asarray(state.yaw), np.asarray(state.wheels), np.asarray(state.vel),
+             np.asarray(state.frames))]
+    hist += [(pos[k], yaw[k], wheels[k], vel[k], frames[k]) for k in range(len(pos))]  # hist[t]: after step t
+    checked = after_fresh = 0
+    for k in range(len(pos)):
+        t = k + 1
+        for i in np.flatnonzero(restored[k]):
+            s = t - count[k, i]
+            assert 0 <= s < t and t - s <= n
+            for got, want in zip(hist[t], hist[s]):
+                np.testing.assert_array_equal(got[i], want[i])
+            checked += 1
+            after_fresh += bool(s > 0 and (restored[s - 1, i] or respawned[s - 1, i]))
+    assert checked >= 10 and after_fresh >= 5, (checked, after_fresh)
