@@ -4,7 +4,8 @@
         [--steps 256] [--repeats 3] [--no-components] [--no-jaxnav] [--quick] [--json OUT]
 
 For every preset and batch size E this jit-compiles one ``lax.scan`` of ``--steps`` steps of
-``NavEnv.batch_step`` with random policy-space actions (state donated, so the replay buffer is
+``NavEnv.batch_step`` with random policy-space actions (standard normal, drawn with the cheap
+``lstp_jax.rng`` so that the benchmark's own random numbers are not what is timed; state donated, so the replay buffer is
 updated in place) and reports agent-steps/s = E * agents * steps / wall time (median of
 ``--repeats`` runs after a warm-up; compile time apart). It also times the components, each
 inside the same kind of scan so XLA sees what it sees in the rollout:
@@ -38,7 +39,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from benchmarks.common import compile_time, machine_info, markdown_table, timeit, write_json  # noqa: E402
-from lstp_jax import sensor  # noqa: E402
+from lstp_jax import rng, sensor  # noqa: E402
 from lstp_jax.config import preset  # noqa: E402
 from lstp_jax.env import NavEnv  # noqa: E402
 
@@ -54,7 +55,7 @@ def bench_batch_step(env: NavEnv, num_envs: int, steps: int, repeats: int) -> di
     def rollout(state, key):
         def body(state, k):
             k1, k2 = jax.random.split(k)
-            action = jax.random.normal(k1, (num_envs, a, 2))
+            action = rng.normal(k1, 0, (num_envs, a, 2))
             state, _, rew, done, _ = env.batch_step(k2, state, action)
             return state, rew.sum() + done.sum()
         state, out = jax.lax.scan(body, state, jax.random.split(key, steps))
@@ -81,7 +82,7 @@ def bench_step_core(env: NavEnv, num_envs: int, steps: int, repeats: int) -> dic
     def rollout(state, key):
         def body(state, k):
             k1, k2 = jax.random.split(k)
-            action = jax.random.normal(k1, (num_envs, a, 2))
+            action = rng.normal(k1, 0, (num_envs, a, 2))
             t = jnp.tanh(action)
             cmd = jnp.stack([rb.v_max * (t[..., 0] + 1) / 2, rb.w_max * t[..., 1]], -1)
             state, _, rew, _, _ = jax.vmap(env.step_core)(jax.random.split(k2, num_envs), state, cmd)

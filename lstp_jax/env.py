@@ -225,9 +225,10 @@ class NavEnv:
         z = sensor.scan(mid["k_scan"], pos, yaw, state.scene.obstacles, cfg.lidar, rb.radius)
         frames = sensor.push_frame(state.frames, z)
         frames = jnp.where(respawned[:, None, None], sensor.fill_frames(z, cfg.lidar.frames), frames)
-        if train:
+        if train:  # (every agent stays active in training)
             frames = jnp.where(restored[:, None, None], mid["back_frames"], frames)
-        frames = jnp.where(active[:, None, None], frames, state.frames)
+        else:
+            frames = jnp.where(active[:, None, None], frames, state.frames)
 
         # 6. reward (scan-based terms only for agents whose pose was not reset)
         r = reward_mod.reward(state.dist, mid["dist"], z, mid["cmd"][:, 1], arrived, collided, cfg.lidar, rw)
