@@ -178,7 +178,8 @@ def main(argv=None) -> dict:
             rate = e * a * args.steps / r["wall_s"]
             rec = {"preset": name, "envs": e, "agents": a, "steps": args.steps, "batch_step": r,
                    "agent_steps_per_s": rate, "agent_steps_per_s_cpu": e * a * args.steps / r["cpu_s"]}
-            rows.append({"preset": name, "envs": e, "agents": e * a, "rate": rate,
+            rec["agent_steps_per_s_best"] = e * a * args.steps / r["wall_min_s"]
+            rows.append({"preset": name, "envs": e, "agents": e * a, "rate": rate, "best": rec["agent_steps_per_s_best"],
                          "rate_cpu": rec["agent_steps_per_s_cpu"], "ms": r["wall_s"] / args.steps * 1e3,
                          "compile": r["compile_s"]})
             if not args.no_components:
@@ -195,8 +196,9 @@ def main(argv=None) -> dict:
             print(f"  {name} E={e}: {rate:,.0f} agent-steps/s", file=sys.stderr, flush=True)
     out = {"steps": args.steps, "repeats": args.repeats, "results": results}
     print("\n### NavEnv.batch_step throughput (lax.scan of %d steps, random actions)\n" % args.steps)
-    print(markdown_table(rows, ["preset", "envs", "agents", "rate", "rate_cpu", "ms", "compile"],
-                         ["preset", "envs", "agents in batch", "agent-steps/s (wall)", "agent-steps/s (CPU time)",
+    print(markdown_table(rows, ["preset", "envs", "agents", "rate", "best", "rate_cpu", "ms", "compile"],
+                         ["preset", "envs", "agents in batch", "agent-steps/s (wall, median)",
+                          "agent-steps/s (wall, best run)", "agent-steps/s (CPU time)",
                           "ms / batch step", "compile s"]))
     if comp_rows:
         print("\n### Components (ms per batch step; reset: ms per call; share of batch_step CPU time)\n")
