@@ -67,6 +67,8 @@ class TrainConfig:
     """episode limit T_max (steps) before the scene is re-drawn"""
     noise: bool = True
     """sensor and slip noise on"""
+    replay_len: int = 300
+    """local-replay buffer N in steps (SPEC: 300 = 5 s at 60 Hz; 75 keeps those 5 s at 15 Hz)"""
     num_obstacles: int = -1
     """override the preset's obstacle count (-1: the preset's)"""
     seed: int = 0
@@ -122,7 +124,8 @@ class TrainConfig:
         world = {} if self.num_obstacles < 0 else {"num_obstacles": self.num_obstacles}
         c = preset(stage).override(reward={"obstacle_reward": self.reward},
                                    robot={"dt": 1.0 / self.control_hz},
-                                   episode={"max_steps": self.max_steps}, world=world)
+                                   episode={"max_steps": self.max_steps}, world=world,
+                                   replay={"buffer_len": self.replay_len})
         return c if self.noise else c.without_noise()
 
     def envs_for(self, stage: str) -> int:
@@ -179,7 +182,7 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
     if cfg.resume:
         saved = load_saved_config(cfg.resume)
         for k in ("policy", "net_hidden", "num_envs", "num_envs_multi", "stages", "ppo", "control_hz", "noise",
-                  "reward", "max_steps", "num_obstacles", "seed", "init_log_std"):
+                  "reward", "max_steps", "num_obstacles", "seed", "init_log_std", "replay_len"):
             if getattr(saved, k) != getattr(cfg, k):
                 raise ValueError(f"--resume {cfg.resume}: --{k.replace('_', '-')} = {getattr(cfg, k)!r} differs from "
                                  f"the run's {getattr(saved, k)!r}; only schedule fields (total steps, curriculum "
