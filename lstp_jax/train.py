@@ -85,6 +85,10 @@ class TrainConfig:
     """hidden size of the encoder (SPEC: 256)"""
     init_log_std: float = 0.0
     """initial value of the policy's learned log-std, both action dims (SPEC: 0)"""
+    init_params: Optional[str] = None
+    """warm start: begin from the policy parameters of this checkpoint (run folder or checkpoint
+    folder; same --policy and network size), with a fresh optimiser (then --init-log-std, if not 0,
+    is applied on top)"""
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(rollout_len=64))
     """PPO settings (SPEC §8 defaults except a shorter rollout for the embedded default)"""
     devices: int = 0
@@ -210,7 +214,7 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
         _truncate_csv(run / "metrics.csv", update)
         print(f"resumed {run} at update {update} ({agent_steps} agent-steps, stage {stage.name})", flush=True)
     else:
-        runner = stage.trainer.init(jax.random.fold_in(key, stage_idx))
+        runner = stage.trainer.init(jax.random.fold_in(key, stage_idx), params=warm_start_params(cfg, stage))
         if cfg.init_log_std != 0.0:
             runner = runner.replace(params=with_log_std(runner.params, cfg.init_log_std))
         (run / "config.json").write_text(json.dumps(
@@ -311,6 +315,17 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
         if tb is not None:
             tb.close()
     return run
+
+
+def warm_start_params(cfg: TrainConfig, stage: "_Stage"):
+    """The parameters of ``--init-params`` (None without it), checked against this run's network."""
+    if not cfg.init_params:
+        return None
+    pol = ckpt_mod.load(cfg.init_params)
+    if pol.policy != cfg.policy or dict(pol.net_kwargs) != dict(stage.net_kwargs):
+        raise ValueError(f"--init-params {cfg.init_params!r}: its network ({pol.policy}, {pol.net_kwargs}) differs "
+                         f"from this run's ({cfg.policy}, {stage.net_kwargs})")
+    return jax.tree.map(jnp.asarray, pol.params)
 
 
 def with_log_std(params, value: float):

@@ -115,3 +115,21 @@ def test_two_devices_match_one(tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     out = json.loads(res.stdout.strip().splitlines()[-1])
     np.testing.assert_allclose(out["1"], out["2"], rtol=2e-4, atol=1e-5)
+
+
+def test_warm_start_and_init_log_std(tmp_path):
+    base = train(TrainConfig(**TINY, total_steps=16, out=str(tmp_path / "base")))
+    src = checkpoint.load(base)
+    # one update at a negligible learning rate: the warm run's parameters are the source's
+    # (log-std replaced by --init-log-std)
+    tiny = {**TINY, "ppo": PPOConfig(rollout_len=8, minibatches=2, epochs=1, lr=1e-12)}
+    warm = train(TrainConfig(**tiny, total_steps=16, out=str(tmp_path / "warm"), init_params=str(base),
+                             init_log_std=-1.5))
+    w = checkpoint.load(warm)
+    for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(w.params), jax.tree.leaves(src.params)):
+        if "log_std" in jax.tree_util.keystr(path):
+            np.testing.assert_allclose(x, -1.5, atol=1e-6)
+        else:
+            np.testing.assert_allclose(x, y, atol=1e-6)
+    with pytest.raises(ValueError, match="differs from this run"):
+        train(TrainConfig(**{**TINY, "net_hidden": 12}, total_steps=16, out=str(tmp_path / "bad"), init_params=str(base)))
