@@ -21,7 +21,6 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from lstp_jax.config import preset
 from lstp_jax.env import NavEnv

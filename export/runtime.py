@@ -230,7 +230,7 @@ class Policy:
         xi = (x.reshape(-1, x.shape[-1]) @ wi).reshape(lead + (F, 3 * H))
         out = np.empty(lead + (F, H + 1), np.float32)
         out[..., H] = 1.0
-        one, half = np.float32(1.0), np.float32(0.5)
+        half = np.float32(0.5)
         for t in range(F):
             xt = xi[..., t, :]
             if t == 0:  # h_0 = 0: the recurrent product is the bias row
@@ -377,11 +377,10 @@ class Policy:
         """Floating-point operations of one batch-1 ``act`` (2 per multiply-add of every
         matrix product as this runtime computes it, plus one per element of each
         elementwise operation; transcendental functions counted as one)."""
-        F, N = self.frames, self.beams
+        F = self.frames
         mm = 0  # multiply-adds
         ew = 0  # elementwise
         if self.policy == "cnn":
-            L = N
             for idx, kern, _ in self._convs:
                 mm += idx.shape[0] * kern.size
                 ew += 2 * idx.shape[0] * kern.shape[1]

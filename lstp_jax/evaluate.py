@@ -76,7 +76,7 @@ from .dynamics import command_from_action
 from .env import NavEnv
 from .orca import OrcaConfig, orca_command
 from .ppo import flat_inputs
-from .scenario import ScenarioError, load_scene, sample_scene, scene_to_dict
+from .scenario import ScenarioError, load_scene, sample_scene
 from .types import Scene
 
 EVAL_SEED_BASE = 10_000
@@ -569,7 +569,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for _, results in all_results for r in results]
         doc = {"protocol": proto.name, "scenario": args.scenario, "command": cmd, "code": code,
                "results": flat}
-        Path(args.json).write_text(json.dumps(_finite(doc), indent=1, default=_json_default, allow_nan=False))
+        Path(args.json).write_text(json.dumps(metrics.strict_json(doc), indent=1, default=_json_default, allow_nan=False))
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
 
@@ -596,17 +596,6 @@ def code_version() -> dict:
         except OSError:
             pass
     return out
-
-
-def _finite(o):
-    """NaN / inf -> None so the file is strict JSON."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_finite(v) for v in o]
-    return o
 
 
 def _json_default(o):

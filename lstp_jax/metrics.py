@@ -177,3 +177,18 @@ def markdown_table(summaries: Sequence[Mapping[str, Any]], title: str | None = N
     if notes:
         out += "\n\n" + "\n".join(f"{n}" for n in notes)
     return out
+
+
+def strict_json(o: Any) -> Any:
+    """``o`` with NaN / inf floats as None and numpy scalars as Python numbers (for
+    ``json.dumps(..., allow_nan=False)``): dicts, lists and tuples are converted recursively."""
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, (float, np.floating)):
+        o = float(o)
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: strict_json(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [strict_json(v) for v in o]
+    return o

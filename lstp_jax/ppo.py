@@ -15,7 +15,6 @@ loss means (hence gradients) are averaged over the whole sharded batch.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple

@@ -25,7 +25,6 @@ from typing import Callable, Literal, Optional
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from . import checkpoint as ckpt_mod
 from .config import PRESETS, Config, preset

@@ -17,7 +17,6 @@ Padding slots have ``valid == False`` and are ignored by every geometric query.
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 from flax import struct
 
 WALL_SHAPE_ID = 4  # shape id used for boundary walls (after the four SPEC shapes)

@@ -59,7 +59,7 @@ from lstp_jax import sensor
 from lstp_jax.config import Config, preset
 from lstp_jax.dynamics import command_from_action
 from lstp_jax.geometry import clearance
-from lstp_jax.metrics import wilson_interval
+from lstp_jax.metrics import strict_json, wilson_interval
 from lstp_jax.types import Scene
 
 from .robot import RobotParams
@@ -492,20 +492,6 @@ def code_version() -> dict:
     return out
 
 
-def _finite(o):
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_finite(v) for v in o]
-    if isinstance(o, (np.floating,)):
-        return _finite(float(o))
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    return o
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pybullet_check.eval", description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoint", metavar="CKPT", help="run folder, checkpoint folder, or 'orca'")
@@ -559,7 +545,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         cmp["command"] = " ".join(shlex.quote(a) for a in ["python", "-m", "pybullet_check.eval"] +
                                   list(argv if argv is not None else sys.argv[1:]))
-        Path(args.json).write_text(json.dumps(_finite(cmp), indent=1, default=str, allow_nan=False))
+        Path(args.json).write_text(json.dumps(strict_json(cmp), indent=1, default=str, allow_nan=False))
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
 

@@ -1,5 +1,4 @@
 """Closed-form motion with noise off; slip spread with noise on."""
-import dataclasses
 import math
 
 import jax

@@ -1,5 +1,4 @@
 """NavEnv: API, determinism, batching, robustness, evaluation mode and local replay."""
-import json
 
 import jax
 import jax.numpy as jnp

@@ -394,7 +394,6 @@ def test_broad_phase_equals_full_cast():
 def test_footprint_sdf_and_nearest_point(kind):
     rng = np.random.default_rng(50 + KINDS.index(kind))
     c, yaw = rng.uniform(-2, 2, 2), rng.uniform(0, np.pi)
-    rb = bound_radius(kind)
     pts = np.concatenate([around(rng, kind, c, yaw, 200, 0.05), around(rng, kind, c, yaw, 200, 1.0)])
     obs = obstacles_of([(kind, c, yaw)], pad=1)
     sdf = np.asarray(footprint_sdf(jnp.asarray(pts, jnp.float32), obs))

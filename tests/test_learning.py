@@ -5,7 +5,6 @@ The training runs at 10 Hz with a small encoder to keep the test short on a 2-co
 """
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from lstp_jax import checkpoint
 from lstp_jax.env import NavEnv

@@ -77,3 +77,12 @@ def test_markdown_table_layout():
         assert len(tab) == 5
         for row in tab.values():
             assert abs(row["SR"] + row["CR"] + row["TR"] - 100) < 0.15
+
+
+def test_strict_json():
+    import json
+    from lstp_jax.metrics import strict_json
+    doc = {"a": float("nan"), "b": [np.float32(1.5), np.int64(3), float("inf")], "c": (np.float64(-np.inf), "x")}
+    out = strict_json(doc)
+    assert out == {"a": None, "b": [1.5, 3, None], "c": [None, "x"]}
+    json.dumps(out, allow_nan=False)  # strict JSON

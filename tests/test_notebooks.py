@@ -1,5 +1,4 @@
 """Every notebook runs top to bottom on small artifacts that the test makes itself."""
-import json
 from pathlib import Path
 
 import nbformat

@@ -1,7 +1,6 @@
 """GAE against a numpy reference; PPO loss terms against hand-computed values."""
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -13,7 +13,7 @@ pb = pytest.importorskip("pybullet")
 
 from lstp_jax import sensor  # noqa: E402
 from lstp_jax.config import SHAPES, preset  # noqa: E402
-from lstp_jax.geometry import footprint_sdf, ray_obstacles  # noqa: E402
+from lstp_jax.geometry import ray_obstacles  # noqa: E402
 from lstp_jax.scenario import sample_scene, scene_from_dict  # noqa: E402
 from pybullet_check import fidelity  # noqa: E402
 from pybullet_check.robot import RobotParams  # noqa: E402
