@@ -149,5 +149,9 @@ def restore_runner(ckpt: Path, target: Any) -> Any:
     try:
         return _checkpointer().restore(ckpt.absolute() / "runner", abstract)
     except Exception as e:
+        msg = str(e)
+        msg = msg if len(msg) <= 300 else msg[:300] + " ..."
         raise CheckpointError(f"checkpoint {str(ckpt)!r}: runner state does not load into this "
-                              f"configuration ({type(e).__name__}: {e})") from None
+                              f"configuration or code version ({type(e).__name__}: {msg}); its policy "
+                              f"parameters still load (lstp_jax.checkpoint.load, or --init-params to "
+                              f"continue training from them)") from None
