@@ -213,7 +213,7 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
         _truncate_csv(run / "metrics.csv", update)
         print(f"resumed {run} at update {update} ({agent_steps} agent-steps, stage {stage.name})", flush=True)
     else:
-        runner = stage.trainer.init(jax.random.fold_in(key, stage_idx), params=warm_start_params(cfg, stage))
+        runner = stage.trainer.init(jax.random.fold_in(key, stage_idx), params=warm_start_params(cfg, stage, run))
         if cfg.init_log_std != 0.0:
             runner = runner.replace(params=with_log_std(runner.params, cfg.init_log_std))
         (run / "config.json").write_text(json.dumps(
@@ -316,11 +316,16 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
     return run
 
 
-def warm_start_params(cfg: TrainConfig, stage: "_Stage"):
-    """The parameters of ``--init-params`` (None without it), checked against this run's network."""
+def warm_start_params(cfg: TrainConfig, stage: "_Stage", run: Path | None = None):
+    """The parameters of ``--init-params`` (None without it), checked against this run's network;
+    the checkpoint used is noted in the run's ``curriculum.log``."""
     if not cfg.init_params:
         return None
     pol = ckpt_mod.load(cfg.init_params)
+    if run is not None:
+        with open(run / "curriculum.log", "a") as f:
+            f.write(f"warm start from {pol.path} (update {pol.meta.get('update')}, "
+                    f"{pol.meta.get('agent_steps')} agent-steps, stage {pol.meta.get('stage')})\n")
     if pol.policy != cfg.policy or dict(pol.net_kwargs) != dict(stage.net_kwargs):
         raise ValueError(f"--init-params {cfg.init_params!r}: its network ({pol.policy}, {pol.net_kwargs}) differs "
                          f"from this run's ({cfg.policy}, {stage.net_kwargs})")

@@ -37,10 +37,34 @@ def ship(run: Path, dest: Path) -> Path:
     sps = [float(r["steps_per_s"]) for r in rows[1:]] or [0.0]
     cmds = (run / "command.txt").read_text().strip().splitlines() if (run / "command.txt").is_file() else []
     tc = meta["train_config"]
+    # a warm start (--init-params): the source run's commands come first, its records beside ours
+    lineage, src = [], tc.get("init_params")
+    while src:
+        src_run = Path(src)
+        src_run = src_run if (src_run / "command.txt").is_file() else src_run.parent.parent
+        if not (src_run / "command.txt").is_file():
+            lineage.insert(0, f"# (warm start from {src}: its commands are not on this machine)")
+            break
+        lineage[:0] = (src_run / "command.txt").read_text().strip().splitlines()
+        for name in ("metrics.csv", "curriculum.log"):
+            if (src_run / name).is_file():
+                shutil.copy(src_run / name, dest / f"warm_start_{src_run.name}_{name}")
+        src = load_config_field(src_run, "init_params")
+    extra = []
+    ppo = tc.get("ppo", {})
+    if tc.get("init_log_std", 0.0) != 0.0:
+        extra.append(f"initial log-std {tc['init_log_std']} (spec 0)")
+    if tc.get("replay_len", 300) != 300:
+        extra.append(f"replay buffer {tc['replay_len']} steps (spec 300)")
+    if ppo.get("ent_coef", 0.01) != 0.01:
+        extra.append(f"entropy coefficient {ppo['ent_coef']} (spec 0.01)")
+    if tuple(tc["stages"]) != ("single-5", "single-30", "multi-10"):
+        extra.append(f"curriculum stages {' -> '.join(tc['stages'])} (spec single-5 -> single-30 -> multi-10)")
     text = [
         f"# {dest.name}: {meta['policy']} ({tc['reward']} reward)", "",
-        f"Produced by the project's own training command (then `--resume`d where listed), in order:", "",
-        "```", *cmds, "```", "",
+        "Produced by the project's own training command (then `--resume`d or warm-started with "
+        "`--init-params` where listed; the warm-start sources' metrics are the `warm_start_*` files), in order:", "",
+        "```", *lineage, *cmds, "```", "",
         f"- checkpoint: update {meta['update']}, {meta['agent_steps']:,} agent-steps, stage `{meta['stage']}` "
         f"(curriculum {' -> '.join(tc['stages'])})",
         f"- wall-clock: {meta['wall_s'] / 60:.1f} min; median end-to-end throughput "
@@ -48,7 +72,7 @@ def ship(run: Path, dest: Path) -> Path:
         f"- machine: {meta['machine']} (shared with other jobs: see docs/training-log.md)",
         f"- training settings differing from the spec: control rate {tc['control_hz']} Hz "
         f"(spec 60 Hz), T_max {tc['max_steps']} steps (same 41.7 s), {tc['num_envs']} envs "
-        f"(single-agent stages) / {tc['num_envs_multi']} (multi-agent)",
+        f"(single-agent stages) / {tc['num_envs_multi']} (multi-agent)" + "".join(f"; {x}" for x in extra),
         f"- last 20 updates (training rollouts): SR {mean('SR'):.3f}, CR {mean('CR'):.3f}, "
         f"return {mean('return'):.2f}",
         "", "Load with `lstp_jax.checkpoint.load(\"" + str(dest) + "\")`; export with "
@@ -57,6 +81,12 @@ def ship(run: Path, dest: Path) -> Path:
     (dest / "TRAINING.md").write_text("\n".join(text) + "\n")
     checkpoint.load(dest)  # it must load
     return dest
+
+
+def load_config_field(run: Path, name: str):
+    """A field of a run folder's saved training config (None if absent)."""
+    p = run / "config.json"
+    return json.loads(p.read_text())["train"].get(name) if p.is_file() else None
 
 
 if __name__ == "__main__":
