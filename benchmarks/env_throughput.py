@@ -18,6 +18,13 @@ and prints each as ms per step of the batch and as a share of ``batch_step``. CP
 process) is reported next to wall time: the machine is shared and CPU time is less sensitive to
 other users' load.
 
+Each batch size runs unsharded (1 device) and with the env batch sharded over all host devices
+(``jax.sharding``; the script exposes one XLA host device per core through
+``--xla_force_host_platform_device_count`` unless ``XLA_FLAGS`` already sets it): XLA:CPU runs
+most of the step's small fusions on one thread, and two devices run two halves of the batch
+concurrently, one per core. The trainer shards its environment batch the same way
+(``lstp_jax.ppo.shard_runner``).
+
 When ``jaxmarl`` is importable it also runs JaxMARL's JaxNav (LiDAR navigation, continuous
 actions) with the same number of agents (10) and beams (130), E environments, the same scan
 length, in the same process, and prints the ratio. ``--quick``: multi-10 and single-30 at E=64,
@@ -28,6 +35,10 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    # one XLA host device per core, so that --devices can shard the env batch over them
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                               f" --xla_force_host_platform_device_count={os.cpu_count() or 1}").strip()
 
 import argparse  # noqa: E402
 import sys  # noqa: E402
@@ -49,13 +60,24 @@ def _fresh(tree):
     return jax.tree.map(lambda x: x.copy(), tree)
 
 
-def bench_batch_step(env: NavEnv, num_envs: int, steps: int, repeats: int) -> dict:
+def _shard(tree, num_envs: int, devices: int):
+    """Place leaves with a leading env axis split over ``devices`` host devices, others replicated."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+    mesh = Mesh(jax.devices()[:devices], ("env",))
+    split, rep = NamedSharding(mesh, P("env")), NamedSharding(mesh, P())
+    return jax.tree.map(lambda x: jax.device_put(x, split if x.ndim and x.shape[0] == num_envs else rep), tree), split
+
+
+def bench_batch_step(env: NavEnv, num_envs: int, steps: int, repeats: int, devices: int = 1) -> dict:
     a = env.num_agents
+    split = None
 
     def rollout(state, key):
         def body(state, k):
             k1, k2 = jax.random.split(k)
             action = rng.normal(k1, 0, (num_envs, a, 2))
+            if split is not None:
+                action = jax.lax.with_sharding_constraint(action, split)
             state, _, rew, done, _ = env.batch_step(k2, state, action)
             return state, rew.sum() + done.sum()
         state, out = jax.lax.scan(body, state, jax.random.split(key, steps))
@@ -63,6 +85,8 @@ def bench_batch_step(env: NavEnv, num_envs: int, steps: int, repeats: int) -> di
 
     state, _ = env.batch_reset(jax.random.PRNGKey(0), num_envs)
     state = _fresh(state)
+    if devices > 1:
+        state, split = _shard(state, num_envs, devices)
     run, c_s = compile_time(jax.jit(rollout, donate_argnums=0), state, jax.random.PRNGKey(1))
     box = {"state": state, "i": 0}
 
@@ -72,7 +96,7 @@ def bench_batch_step(env: NavEnv, num_envs: int, steps: int, repeats: int) -> di
         return out
 
     t = timeit(call, repeats=repeats)
-    return {"compile_s": c_s, **t}
+    return {"compile_s": c_s, "devices": devices, **t}
 
 
 def bench_step_core(env: NavEnv, num_envs: int, steps: int, repeats: int) -> dict:
@@ -162,26 +186,39 @@ def main(argv=None) -> dict:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--no-components", action="store_true")
     p.add_argument("--no-jaxnav", action="store_true")
+    p.add_argument("--devices", default=None,
+                   help="comma-separated host-device counts to shard the env batch over, besides 1 (default: all)")
     p.add_argument("--quick", action="store_true")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     if args.quick:
         args.envs, args.steps, args.repeats = "64", 64, 2
     presets = [s for s in args.presets.split(",") if s]
+    n_dev = len(jax.devices())
+    dev_counts = sorted({1} | ({int(d) for d in args.devices.split(",")} if args.devices else {n_dev}))
+    if max(dev_counts) > n_dev:
+        p.error(f"--devices {args.devices}: only {n_dev} devices visible")
     sizes = [int(s) for s in args.envs.split(",") if s]
     rows, comp_rows, results = [], [], []
     for name in presets:
         env = NavEnv(preset(name))
         a = env.num_agents
         for e in sizes:
-            r = bench_batch_step(env, e, args.steps, args.repeats)
-            rate = e * a * args.steps / r["wall_s"]
-            rec = {"preset": name, "envs": e, "agents": a, "steps": args.steps, "batch_step": r,
-                   "agent_steps_per_s": rate, "agent_steps_per_s_cpu": e * a * args.steps / r["cpu_s"]}
-            rec["agent_steps_per_s_best"] = e * a * args.steps / r["wall_min_s"]
-            rows.append({"preset": name, "envs": e, "agents": e * a, "rate": rate, "best": rec["agent_steps_per_s_best"],
-                         "rate_cpu": rec["agent_steps_per_s_cpu"], "ms": r["wall_s"] / args.steps * 1e3,
-                         "compile": r["compile_s"]})
+            rec = {"preset": name, "envs": e, "agents": a, "steps": args.steps}
+            for d in dev_counts:
+                if e % d:
+                    continue
+                r = bench_batch_step(env, e, args.steps, args.repeats, d)
+                rate = e * a * args.steps / r["wall_s"]
+                key = "" if d == 1 else f"_{d}dev"
+                rec.update({f"batch_step{key}": r, f"agent_steps_per_s{key}": rate,
+                            f"agent_steps_per_s_cpu{key}": e * a * args.steps / r["cpu_s"],
+                            f"agent_steps_per_s_best{key}": e * a * args.steps / r["wall_min_s"]})
+                rows.append({"preset": name, "envs": e, "devices": d, "agents": e * a, "rate": rate,
+                             "best": e * a * args.steps / r["wall_min_s"], "rate_cpu": e * a * args.steps / r["cpu_s"],
+                             "ms": r["wall_s"] / args.steps * 1e3, "compile": r["compile_s"]})
+                print(f"  {name} E={e} devices={d}: {rate:,.0f} agent-steps/s", file=sys.stderr, flush=True)
+            r = rec["batch_step"]
             if not args.no_components:
                 sc = bench_scan(env, e, args.steps, args.repeats)
                 co = bench_step_core(env, e, args.steps, args.repeats)
@@ -193,11 +230,10 @@ def main(argv=None) -> dict:
                     comp_rows.append({"preset": name, "envs": e, "component": comp, "ms": v["wall_s"] / per * 1e3,
                                       "cpu_ms": ms, "share": 100 * ms / step_ms, "compile": v["compile_s"]})
             results.append(rec)
-            print(f"  {name} E={e}: {rate:,.0f} agent-steps/s", file=sys.stderr, flush=True)
     out = {"steps": args.steps, "repeats": args.repeats, "results": results}
     print("\n### NavEnv.batch_step throughput (lax.scan of %d steps, random actions)\n" % args.steps)
-    print(markdown_table(rows, ["preset", "envs", "agents", "rate", "best", "rate_cpu", "ms", "compile"],
-                         ["preset", "envs", "agents in batch", "agent-steps/s (wall, median)",
+    print(markdown_table(rows, ["preset", "envs", "devices", "agents", "rate", "best", "rate_cpu", "ms", "compile"],
+                         ["preset", "envs", "host devices", "agents in batch", "agent-steps/s (wall, median)",
                           "agent-steps/s (wall, best run)", "agent-steps/s (CPU time)",
                           "ms / batch step", "compile s"]))
     if comp_rows:
