@@ -52,12 +52,27 @@ import jax.numpy as jnp  # noqa: E402
 from benchmarks.common import compile_time, machine_info, markdown_table, timeit, write_json  # noqa: E402
 from lstp_jax import rng, sensor  # noqa: E402
 from lstp_jax.config import preset  # noqa: E402
+from lstp_jax.dynamics import command_from_action  # noqa: E402
 from lstp_jax.env import NavEnv  # noqa: E402
 
 
 def _fresh(tree):
     """Copies of every leaf (the env state shares buffers, which cannot be donated twice)."""
     return jax.tree.map(lambda x: x.copy(), tree)
+
+
+def _time_rollout(rollout, state, repeats: int) -> dict:
+    """Compile ``rollout(state, key) -> (state, out)`` with the state donated, then time it,
+    feeding each call the state the previous one returned (a fresh key each time)."""
+    run, c_s = compile_time(jax.jit(rollout, donate_argnums=0), state, jax.random.PRNGKey(1))
+    box = {"state": state, "i": 0}
+
+    def call():
+        box["i"] += 1
+        box["state"], out = run(box["state"], jax.random.PRNGKey(box["i"]))
+        return out
+
+    return {"compile_s": c_s, **timeit(call, repeats=repeats)}
 
 
 def _shard(tree, num_envs: int, devices: int):
@@ -87,16 +102,7 @@ def bench_batch_step(env: NavEnv, num_envs: int, steps: int, repeats: int, devic
     state = _fresh(state)
     if devices > 1:
         state, split = _shard(state, num_envs, devices)
-    run, c_s = compile_time(jax.jit(rollout, donate_argnums=0), state, jax.random.PRNGKey(1))
-    box = {"state": state, "i": 0}
-
-    def call():
-        box["i"] += 1
-        box["state"], out = run(box["state"], jax.random.PRNGKey(box["i"]))
-        return out
-
-    t = timeit(call, repeats=repeats)
-    return {"compile_s": c_s, "devices": devices, **t}
+    return {"devices": devices, **_time_rollout(rollout, state, repeats)}
 
 
 def bench_step_core(env: NavEnv, num_envs: int, steps: int, repeats: int) -> dict:
@@ -107,24 +113,14 @@ def bench_step_core(env: NavEnv, num_envs: int, steps: int, repeats: int) -> dic
         def body(state, k):
             k1, k2 = jax.random.split(k)
             action = rng.normal(k1, 0, (num_envs, a, 2))
-            t = jnp.tanh(action)
-            cmd = jnp.stack([rb.v_max * (t[..., 0] + 1) / 2, rb.w_max * t[..., 1]], -1)
+            cmd = command_from_action(action, rb.v_max, rb.w_max)
             state, _, rew, _, _ = jax.vmap(env.step_core)(jax.random.split(k2, num_envs), state, cmd)
             return state, rew.sum()
         state, out = jax.lax.scan(body, state, jax.random.split(key, steps))
         return state, out.sum()
 
     state, _ = env.batch_reset(jax.random.PRNGKey(0), num_envs)
-    state = _fresh(state)
-    run, c_s = compile_time(jax.jit(rollout, donate_argnums=0), state, jax.random.PRNGKey(1))
-    box = {"state": state, "i": 0}
-
-    def call():
-        box["i"] += 1
-        box["state"], out = run(box["state"], jax.random.PRNGKey(box["i"]))
-        return out
-
-    return {"compile_s": c_s, **timeit(call, repeats=repeats)}
+    return _time_rollout(rollout, _fresh(state), repeats)
 
 
 def bench_scan(env: NavEnv, num_envs: int, steps: int, repeats: int) -> dict:

@@ -35,6 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.common import timeit  # noqa: E402
 from lstp_jax.config import preset  # noqa: E402
 from lstp_jax.env import NavEnv  # noqa: E402
 from lstp_jax.scenario import sample_scene_checked  # noqa: E402
@@ -114,24 +115,13 @@ def bench(steps: int = 300, repeats: int = 3, seed: int = 0, batch: int = 64) ->
             return st, None
         return jax.lax.scan(f, state, keys)[0]
 
-    jax.block_until_ready(scanned(state0, keys).pos)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(scanned(state0, keys).pos)
-        times.append(time.perf_counter() - t0)
-    out["surrogate_scan_steps_per_s"] = steps / _median(times)
+    out["surrogate_scan_steps_per_s"] = steps / timeit(lambda: scanned(state0, keys).pos, repeats=repeats)["wall_s"]
 
     states = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), state0)
     bkeys = jax.random.split(jax.random.PRNGKey(4), batch * steps).reshape(batch, steps, -1)
     batched = jax.jit(jax.vmap(scanned))
-    jax.block_until_ready(batched(states, bkeys).pos)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(batched(states, bkeys).pos)
-        times.append(time.perf_counter() - t0)
-    out["surrogate_batched_scene_steps_per_s"] = batch * steps / _median(times)
+    out["surrogate_batched_scene_steps_per_s"] = (
+        batch * steps / timeit(lambda: batched(states, bkeys).pos, repeats=repeats)["wall_s"])
     pbr = out["pybullet_steps_per_s"]
     out["ratio_per_call"] = out["surrogate_per_call_steps_per_s"] / pbr
     out["ratio_scan"] = out["surrogate_scan_steps_per_s"] / pbr

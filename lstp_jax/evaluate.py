@@ -511,14 +511,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # reuse compilations across commands
         jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "lstp_jax_jit"))
 
-    def fail(msg: str) -> int:
-        print(f"error: {msg}", file=sys.stderr)
-        return 2
-
-    if args.episodes is not None and args.episodes < 1:
-        return fail(f"--episodes {args.episodes} is invalid; allowed: >= 1")
-    if args.max_steps is not None and args.max_steps < 1:
-        return fail(f"--max-steps {args.max_steps} is invalid; allowed: >= 1")
+    fail = cli_fail
+    bad = bad_counts(args)
+    if bad:
+        return fail(bad)
     # everything that can fail is checked before any work starts
     specs = []
     for p in args.policies:
@@ -596,6 +592,22 @@ def code_version() -> dict:
         except OSError:
             pass
     return out
+
+
+def cli_fail(msg: str) -> int:
+    """Print ``error: msg`` to stderr; the exit status of a refused command line (2)."""
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
+def bad_counts(args) -> str | None:
+    """The error for a non-positive ``--episodes`` / ``--max-steps`` (shared with
+    ``pybullet_check.eval``), or None."""
+    if args.episodes is not None and args.episodes < 1:
+        return f"--episodes {args.episodes} is invalid; allowed: >= 1"
+    if args.max_steps is not None and args.max_steps < 1:
+        return f"--max-steps {args.max_steps} is invalid; allowed: >= 1"
+    return None
 
 
 def _json_default(o):

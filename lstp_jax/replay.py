@@ -89,7 +89,3 @@ def restore_target(buf: ReplayBuffer, step: jax.Array) -> Snapshot:
     frames = jnp.take_along_axis(buf.scans, rows[:, :, None], axis=1)
     return Snapshot(pos=take(buf.pos), yaw=take(buf.yaw), wheels=take(buf.wheels), vel=take(buf.vel), frames=frames)
 
-
-def select(mask: jax.Array, a: Snapshot, b: Snapshot) -> Snapshot:
-    """Per agent: ``a`` where mask else ``b``."""
-    return jax.tree.map(lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y), a, b)

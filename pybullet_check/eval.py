@@ -59,6 +59,7 @@ from lstp_jax import sensor
 from lstp_jax.config import Config, preset
 from lstp_jax.dynamics import command_from_action
 from lstp_jax.geometry import clearance
+from lstp_jax.evaluate import bad_counts, cli_fail
 from lstp_jax.metrics import strict_json, wilson_interval
 from lstp_jax.types import Scene
 
@@ -509,14 +510,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
 
-    def fail(msg: str) -> int:
-        print(f"error: {msg}", file=sys.stderr)
-        return 2
-
-    if args.episodes is not None and args.episodes < 1:
-        return fail(f"--episodes {args.episodes} is invalid; allowed: >= 1")
-    if args.max_steps is not None and args.max_steps < 1:
-        return fail(f"--max-steps {args.max_steps} is invalid; allowed: >= 1")
+    fail = cli_fail
+    bad = bad_counts(args)
+    if bad:
+        return fail(bad)
     if args.scenario is not None and not Path(args.scenario).is_file():
         return fail(f"scenario file {args.scenario!r} does not exist")
     if args.json and not Path(args.json).absolute().parent.is_dir():
