@@ -66,6 +66,11 @@ class TrainConfig:
     """episode limit T_max (steps) before the scene is re-drawn"""
     noise: bool = True
     """sensor and slip noise on"""
+    step_reward_hz: float = 0.0
+    """control rate the per-step obstacle terms (HS c_hs and the proximity coefficient, SPEC §5) are
+    calibrated for: at another --control-hz they are multiplied by step_reward_hz / control_hz, so
+    their weight per second of driving stays what it is at that rate (60: the spec's calibration;
+    0: use the per-step values as they are, whatever the control rate)"""
     replay_len: int = 300
     """local-replay buffer N in steps (SPEC: 300 = 5 s at 60 Hz; 75 keeps those 5 s at 15 Hz)"""
     num_obstacles: int = -1
@@ -111,6 +116,8 @@ class TrainConfig:
         need(self.num_envs >= 1, "num_envs", self.num_envs, ">= 1")
         need(self.num_envs_multi >= 1, "num_envs_multi", self.num_envs_multi, ">= 1")
         need(math.isfinite(self.control_hz) and self.control_hz > 0, "control_hz", self.control_hz, "> 0 Hz")
+        need(math.isfinite(self.step_reward_hz) and self.step_reward_hz >= 0, "step_reward_hz",
+             self.step_reward_hz, "0 (off) or a rate > 0 Hz")
         need(self.max_steps >= 1, "max_steps", self.max_steps, ">= 1")
         need(self.chunk_updates >= 1, "chunk_updates", self.chunk_updates, ">= 1")
         need(self.checkpoint_every >= 1, "checkpoint_every", self.checkpoint_every, ">= 1")
@@ -125,7 +132,12 @@ class TrainConfig:
     def env_config(self, stage: str) -> Config:
         """The environment config of one curriculum stage with this run's overrides."""
         world = {} if self.num_obstacles < 0 else {"num_obstacles": self.num_obstacles}
-        c = preset(stage).override(reward={"obstacle_reward": self.reward},
+        base = preset(stage)
+        reward = {"obstacle_reward": self.reward}
+        if self.step_reward_hz > 0:
+            k = self.step_reward_hz / self.control_hz
+            reward.update(hs_coef=base.reward.hs_coef * k, proximity_coef=base.reward.proximity_coef * k)
+        c = base.override(reward=reward,
                                    robot={"dt": 1.0 / self.control_hz},
                                    episode={"max_steps": self.max_steps}, world=world,
                                    replay={"buffer_len": self.replay_len})

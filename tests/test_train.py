@@ -132,3 +132,22 @@ def test_warm_start_and_init_log_std(tmp_path):
             np.testing.assert_allclose(x, y, atol=1e-6)
     with pytest.raises(ValueError, match="differs from this run"):
         train(TrainConfig(**{**TINY, "net_hidden": 12}, total_steps=16, out=str(tmp_path / "bad"), init_params=str(base)))
+
+
+def test_step_reward_hz_keeps_the_obstacle_penalty_per_second():
+    """--step-reward-hz 60 at 15 Hz: 4 steps of 1/15 s cost what 16 steps of 1/60 s cost in
+    the same scan; progress and event rewards are untouched; 0 leaves the per-step values."""
+    from lstp_jax.reward import obstacle_reward
+    rng = np.random.default_rng(3)
+    z = rng.uniform(0.2, 4.0, (5, 130)).astype(np.float32)
+    w = rng.uniform(-3, 3, 5).astype(np.float32)
+    per_second = {}
+    for hz, ref in ((60.0, 0.0), (15.0, 60.0), (15.0, 0.0)):
+        c = TrainConfig(control_hz=hz, step_reward_hz=ref).validate().env_config("single-30")
+        assert (c.reward.w_goal, c.reward.r_arrival, c.reward.r_collision) == (3.5, 2.0, -2.0)
+        per_second[(hz, ref)] = np.asarray(obstacle_reward(z, w, c.lidar, c.reward)) * hz
+    assert np.all(per_second[(60.0, 0.0)] < 0)
+    np.testing.assert_allclose(per_second[(15.0, 60.0)], per_second[(60.0, 0.0)], rtol=1e-5)
+    np.testing.assert_allclose(per_second[(15.0, 0.0)], per_second[(60.0, 0.0)] / 4, rtol=1e-5)
+    with pytest.raises(ValueError, match="--step-reward-hz"):
+        TrainConfig(step_reward_hz=-1.0).validate()
