@@ -76,6 +76,9 @@ class WorldConfig:
     start_clearance: float = 0.3  # m, start/goal point to every obstacle footprint
     start_separation: float = 1.0  # m, between any two starts, and any two goals
     min_goal_distance: float = 3.0  # m, start to goal
+    layout: Literal["random", "circle"] = "random"  # starts/goals: random (SPEC §4) or on a circle
+    circle_radius: float = 17.0  # m, layout "circle": starts evenly on this circle, facing the
+    #   centre, goals antipodal (the original code's test set-up: radius 17 around 20 x 20 m)
     candidates: int = 512  # rejection-sampling budget per scene (points drawn at once)
     pool_size: int = 128  # valid points kept for re-spawns and new goals
 
@@ -240,6 +243,8 @@ class Config:
                   "wall_thickness", "start_separation"):
             pos(getattr(w, n), f"world.{n}")
         nonneg(w.start_clearance, "world.start_clearance")
+        need(w.layout in ("random", "circle"), "world.layout", w.layout, "'random' or 'circle'")
+        pos(w.circle_radius, "world.circle_radius")
         nonneg(w.min_goal_distance, "world.min_goal_distance")
         need(isinstance(w.candidates, int) and w.candidates >= 8, "world.candidates", w.candidates, "an integer >= 8")
         # packing bound: disks of diameter start_separation must fit in the arena
@@ -276,6 +281,12 @@ PRESETS: dict[str, Config] = {
     "single-5": Config(name="single-5", world=WorldConfig(arena=(8.0, 8.0), num_agents=1, num_obstacles=5)),
     "single-15": Config(name="single-15", world=WorldConfig(arena=(8.0, 8.0), num_agents=1, num_obstacles=15)),
     "single-30": Config(name="single-30", world=WorldConfig(arena=(8.0, 8.0), num_agents=1, num_obstacles=30)),
+    # the original code's test worlds (not the spec's): obstacle centres uniform in 20 x 20 m,
+    # robots on a circle of radius 17 m crossing it to the antipodal point
+    "orig-single-30": Config(name="orig-single-30", world=WorldConfig(
+        arena=(20.0, 20.0), num_agents=1, num_obstacles=30, layout="circle", circle_radius=17.0)),
+    "orig-multi-10": Config(name="orig-multi-10", world=WorldConfig(
+        arena=(20.0, 20.0), num_agents=10, num_obstacles=35, layout="circle", circle_radius=17.0)),
     "multi-10": Config(name="multi-10", world=WorldConfig(arena=(10.0, 10.0), num_agents=10, num_obstacles=35)),
 }
 """Curriculum stages / evaluation presets of SPEC §4."""
@@ -283,7 +294,8 @@ PRESETS: dict[str, Config] = {
 
 def preset(name: str) -> Config:
     """Return a preset config: ``single-5``, ``single-30`` or ``multi-10`` (SPEC §4), or
-    ``single-15``, an optional intermediate curriculum stage (not in the spec)."""
+    ``single-15``, an optional intermediate curriculum stage (not in the spec), or
+    ``orig-single-30`` / ``orig-multi-10``, the original code's test worlds (``layout="circle"``)."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; known presets: {sorted(PRESETS)}")
     return PRESETS[name].validate()

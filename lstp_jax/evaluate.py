@@ -2,7 +2,7 @@
 
 ::
 
-    python -m lstp_jax.evaluate POLICY... --protocol table1|table2 [--episodes N] [--seed S]
+    python -m lstp_jax.evaluate POLICY... --protocol table1|table2|table1-orig|table2-orig [--episodes N] [--seed S]
         [--scenario PATH] [--json OUT] [--plot OUT.png] [--stochastic] [--max-steps N]
 
 Each POLICY is a run folder (its newest checkpoint), a checkpoint folder, or ``orca`` (NH-ORCA,
@@ -19,6 +19,11 @@ Protocols
 ``table1``: the ``single-30`` world (1 agent, 30 obstacles, 8 x 8 m), 1000 episodes.
 ``table2``: the ``multi-10`` world (10 agents, 35 obstacles, 10 x 10 m), 100 episodes.
 T_max = 2500 steps at 60 Hz, i.e. a time limit of 41.67 s.
+``table1-orig`` / ``table2-orig``: the original code's test worlds (``test.py`` with
+``env_sim/my_env.py`` of ``xrdiao/LSTP-Nav``), which are not the spec's: 30 (35) obstacle centres
+uniform in 20 x 20 m, 1 (10) robots evenly spaced on a circle of radius 17 m facing the centre,
+each crossing to the antipodal point (``layout="circle"``); the spec's 0.1 m arrival radius (the
+code's was 2.3 m) and a 120 s limit (the code's: 500 s), 1000 agent-trials as in the spec.
 
 Which environment a policy is evaluated in
 ------------------------------------------
@@ -102,6 +107,14 @@ class Protocol:
 PROTOCOLS: dict[str, Protocol] = {
     "table1": Protocol("table1", "single-30", 1000, "Table I: 1 agent, 30 obstacles, 8×8 m"),
     "table2": Protocol("table2", "multi-10", 100, "Table II: 10 agents, 35 obstacles, 10×10 m"),
+    # the original code's test set-ups (obstacles in 20 x 20 m, robots crossing a circle of
+    # radius 17 m; its limit was 20000 steps at 40 Hz = 500 s, here 120 s)
+    "table1-orig": Protocol("table1-orig", "orig-single-30", 1000,
+                            "Table I, original code's world: 1 agent crossing 30 obstacles in 20×20 m (circle r = 17 m)",
+                            max_steps=7200),
+    "table2-orig": Protocol("table2-orig", "orig-multi-10", 100,
+                            "Table II, original code's world: 10 agents swapping across a circle (r = 17 m), "
+                            "35 obstacles in 20×20 m", max_steps=7200),
 }
 
 

@@ -51,7 +51,9 @@ PAPER_TABLE2: dict[str, dict[str, float]] = {
 }
 """Paper Table II: 10 agents, 35 obstacles, 10 x 10 m, 100 episodes x 10 agents."""
 
-PAPER_TABLES = {"table1": PAPER_TABLE1, "table2": PAPER_TABLE2}
+PAPER_TABLES = {"table1": PAPER_TABLE1, "table2": PAPER_TABLE2,
+                # the original code's test worlds, which is where its numbers were measured
+                "table1-orig": PAPER_TABLE1, "table2-orig": PAPER_TABLE2}
 
 
 # ------------------------------------------------------------------------------------------

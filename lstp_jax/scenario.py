@@ -115,14 +115,31 @@ def pick_starts_goals(key: jax.Array, pool: jax.Array, pool_valid: jax.Array, nu
     return starts, goals, jnp.all(ok_s) & jnp.all(ok_g)
 
 
+def circle_starts_goals(obs: Obstacles, world: WorldConfig):
+    """Layout ``circle``: agent i starts at angle 2 pi i / N on a circle of ``circle_radius``
+    around the origin, facing the centre, its goal the antipodal point. ``ok`` when every start
+    and goal has ``start_clearance`` from every footprint."""
+    n = world.num_agents
+    theta = 2 * math.pi * jnp.arange(n, dtype=jnp.float32) / n
+    starts = world.circle_radius * jnp.stack([jnp.cos(theta), jnp.sin(theta)], -1)
+    goals = -starts
+    yaw = jnp.arctan2(-starts[:, 1], -starts[:, 0])
+    ok = jnp.min(footprint_sdf(jnp.concatenate([starts, goals]), obs)) >= world.start_clearance
+    return starts, goals, yaw, ok
+
+
 def sample_scene(key: jax.Array, config: Config) -> Scene:
-    """A random scene of SPEC §4 (jit-able). Check ``scene.ok``."""
+    """A random scene of SPEC §4 (jit-able), or with ``world.layout == "circle"`` random
+    obstacles around a circle of agents. Check ``scene.ok``."""
     w = config.world
     k_o, k_p, k_a, k_y = jax.random.split(key, 4)
     obs = sample_obstacles(k_o, w)
     pool, pool_valid = sample_pool(k_p, obs, w, config.robot.radius)
-    starts, goals, ok = pick_starts_goals(k_a, pool, pool_valid, w.num_agents, w)
-    yaw = jax.random.uniform(k_y, (w.num_agents,), minval=-math.pi, maxval=math.pi)
+    if w.layout == "circle":
+        starts, goals, yaw, ok = circle_starts_goals(obs, w)
+    else:
+        starts, goals, ok = pick_starts_goals(k_a, pool, pool_valid, w.num_agents, w)
+        yaw = jax.random.uniform(k_y, (w.num_agents,), minval=-math.pi, maxval=math.pi)
     return Scene(obstacles=obs, start_pos=starts, start_yaw=yaw, goal=goals, pool=pool,
                  pool_valid=pool_valid, ok=ok)
 

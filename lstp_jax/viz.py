@@ -65,10 +65,15 @@ def _agent_colors(n: int):
     return [cmap(i % 10) for i in range(n)]
 
 
-def _setup_axes(ax, arena, title=None):
+def _setup_axes(ax, arena, title=None, points=None):
+    """Axes over the arena, widened to show ``points`` (N, 2) outside it (e.g. circle starts)."""
     w, h = float(arena[0]), float(arena[1])
-    ax.set_xlim(-w / 2 - 0.3, w / 2 + 0.3)
-    ax.set_ylim(-h / 2 - 0.3, h / 2 + 0.3)
+    lo, hi = np.array([-w / 2, -h / 2]), np.array([w / 2, h / 2])
+    if points is not None and len(points):
+        pts = np.asarray(points, float).reshape(-1, 2)
+        lo, hi = np.minimum(lo, pts.min(0)), np.maximum(hi, pts.max(0))
+    ax.set_xlim(lo[0] - 0.3, hi[0] + 0.3)
+    ax.set_ylim(lo[1] - 0.3, hi[1] + 0.3)
     ax.set_aspect("equal")
     ax.add_patch(_plt().Rectangle((-w / 2, -h / 2), w, h, fill=False, ls="--", lw=0.6, ec="0.5", zorder=0))
     ax.tick_params(labelsize=6)
@@ -111,7 +116,7 @@ def draw_scene(scene: Any, config: Any = None, pos: Any = None, yaw: Any = None,
     fig = None
     if ax is None:
         fig, ax = plt.subplots(figsize=(5, 5), dpi=120)
-    _setup_axes(ax, config.world.arena, title)
+    _setup_axes(ax, config.world.arena, title, np.concatenate([pos, goal]))
     draw_obstacles(ax, scene.obstacles)
     colors = _agent_colors(a)
     if beams is not None and beams is not False:
@@ -178,7 +183,8 @@ def plot_trajectories(results: Sequence[dict], out: str | Path, title: str | Non
             a = path.shape[1]
             colors = _agent_colors(a)
             ok = sum(o == "success" for o in tr["outcomes"])
-            _setup_axes(ax, cfg.world.arena, f"{r['policy']}\nepisode {tr['episode']}: {ok}/{a} arrived")
+            ends = np.concatenate([np.asarray(scene.start_pos), np.asarray(scene.goal), path.reshape(-1, 2)])
+            _setup_axes(ax, cfg.world.arena, f"{r['policy']}\nepisode {tr['episode']}: {ok}/{a} arrived", ends)
             draw_obstacles(ax, scene.obstacles)
             radius = cfg.robot.radius
             for i in range(a):

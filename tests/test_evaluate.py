@@ -42,6 +42,9 @@ def test_eval_config_world_rate_and_time_limit():
     assert ev.eval_config("table1", max_steps=120).episode.max_steps == 120
     with pytest.raises(ValueError, match="unknown protocol"):
         ev.eval_config("table3")
+    c = ev.eval_config("table1-orig", base)  # the original code's world, 120 s at 40 Hz
+    assert c.world == preset("orig-single-30").world and c.world.layout == "circle"
+    assert c.episode.max_steps == 120 * 40
 
 
 def test_api_summary_and_determinism(run_dir, api_result):

@@ -41,6 +41,34 @@ def test_sampled_scenes_honour_spec(name):
         assert (np.linalg.norm(scenes.start_pos[s] - scenes.goal[s], axis=-1) >= w.min_goal_distance - 1e-5).all()
 
 
+@pytest.mark.parametrize("name", ["orig-single-30", "orig-multi-10"])
+def test_circle_layout_of_the_original_code(name):
+    """Layout "circle": N starts evenly on the circle, facing the centre, goals antipodal;
+    obstacles uniform in the 20 x 20 m arena (the original code's test worlds)."""
+    cfg = preset(name)
+    w = cfg.world
+    scenes = jax.tree.map(np.asarray, jax.jit(jax.vmap(lambda k: sample_scene(k, cfg)))(
+        jax.random.split(jax.random.PRNGKey(2), 8)))
+    assert scenes.ok.all()
+    n = w.num_agents
+    for s in range(8):
+        st, g, yaw = scenes.start_pos[s], scenes.goal[s], scenes.start_yaw[s]
+        np.testing.assert_allclose(np.linalg.norm(st, axis=-1), w.circle_radius, rtol=1e-5)
+        np.testing.assert_allclose(g, -st, atol=1e-4)
+        ang = np.sort(np.mod(np.arctan2(st[:, 1], st[:, 0]), 2 * np.pi))
+        np.testing.assert_allclose(np.diff(np.append(ang, ang[0] + 2 * np.pi)), 2 * np.pi / n, atol=1e-4)
+        heading = np.stack([np.cos(yaw), np.sin(yaw)], -1)
+        np.testing.assert_allclose(heading, -st / w.circle_radius, atol=1e-5)  # facing the centre
+        o = jax.tree.map(lambda a: a[s], scenes.obstacles)
+        assert o.valid.sum() == w.num_obstacles and (np.abs(o.pos[o.valid]) <= 10.0).all()
+    # all 8 scenes put the obstacles in different places, the agents in the same
+    assert np.unique(np.round(scenes.obstacles.pos[:, 0, 0], 4)).size == 8
+    # an obstacle on a start is reported
+    small = preset(name).override(world={"circle_radius": 1.0, "arena": (4.0, 4.0), "num_obstacles": 60})
+    oks = jax.vmap(lambda k: sample_scene(k, small).ok)(jax.random.split(jax.random.PRNGKey(0), 8))
+    assert not np.asarray(oks).all()
+
+
 def test_shapes_are_uniform():
     cfg = preset("single-30")
     scenes = jax.jit(jax.vmap(lambda k: sample_scene(k, cfg)))(jax.random.split(jax.random.PRNGKey(1), 64))
