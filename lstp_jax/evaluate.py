@@ -484,6 +484,11 @@ def table_notes(results: Sequence[dict], proto: Protocol) -> list[str]:
                      f"T_max = {r0['max_seconds']:.2f} s ({r0['max_steps']} steps at {r0['control_hz']:.4g} Hz),"
                      f"{det} seed {r0['seed']} (eval key {r0['eval_key']}); SR/CR/TR in % with 95 % Wilson "
                      f"intervals, AS = mean steps of the successes.")
+    if proto.name.endswith("-orig"):
+        notes.append("* (orig code) rows: the original code's own result files for this world "
+                     "(artifacts/data/*.json of xrdiao/LSTP-Nav), arrival radius 2.3 m (here 0.1 m), limit 500 s, "
+                     "AS in its 40 Hz steps; (paper) rows: the paper's tables, which the paper says were "
+                     "measured in 8×8 m / 10×10 m (the `table1` / `table2` protocols).")
     return notes
 
 
@@ -559,8 +564,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                            chunk=args.chunk, trajectories=want_traj,
                                            progress=not args.no_progress))
         title = proto.title if f is None else f"Scenario {f.name}"
-        paper = None if (args.no_paper or f is not None) else metrics.PAPER_TABLES[proto.name]
-        tables.append(metrics.markdown_table(results, title=title, paper=paper, notes=table_notes(results, proto)))
+        refs = [] if (args.no_paper or f is not None) else metrics.REFERENCES[proto.name]
+        tables.append(metrics.markdown_table(results, title=title, references=refs, notes=table_notes(results, proto)))
         all_results.append((f, results))
     print("\n\n".join(tables))
 

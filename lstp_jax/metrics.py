@@ -51,9 +51,39 @@ PAPER_TABLE2: dict[str, dict[str, float]] = {
 }
 """Paper Table II: 10 agents, 35 obstacles, 10 x 10 m, 100 episodes x 10 agents."""
 
+ORIG_CODE_TABLE1: dict[str, dict[str, float]] = {
+    "NH-ORCA": {"SR": 41.8, "CR": 31.5, "TR": 26.7, "AS": 1361, "trials": 1000},
+    "CNN policy": {"SR": 97.6, "CR": 0.0, "TR": 2.4, "AS": 1291, "trials": 1000},
+    "GRU policy": {"SR": 96.4, "CR": 3.0, "TR": 0.6, "AS": 1249, "trials": 1000},
+    "Linear policy": {"SR": 98.0, "CR": 1.9, "TR": 0.1, "AS": 1188, "trials": 1000},
+    "LSTP-Net": {"SR": 99.4, "CR": 0.6, "TR": 0.0, "AS": 2723, "trials": 500},
+}
+"""The original code's own result files for 1 robot / 30 obstacles (``artifacts/data/*_1_30.json``
+of ``xrdiao/LSTP-Nav``: ``ORCA``, ``Agent_IJRR``, ``Agent_Lstm``, ``Agent_Linear``,
+``Agent_Lstm_Attn``; env ``circle``, obstacles in 20 x 20 m): arrival radius 2.3 m, AS in its
+40 Hz steps, ``trials`` as in each file."""
+
+ORIG_CODE_TABLE2: dict[str, dict[str, float]] = {
+    "NH-ORCA": {"SR": 23.0, "CR": 31.0, "TR": 46.0, "AS": 2210, "trials": 500},
+    "CNN policy": {"SR": 77.5, "CR": 9.9, "TR": 12.5, "AS": 1655, "trials": 1000},
+    "GRU policy": {"SR": 73.6, "CR": 26.3, "TR": 0.1, "AS": 1709, "trials": 1000},
+    "Linear policy": {"SR": 62.4, "CR": 37.5, "TR": 0.1, "AS": 1630, "trials": 500},
+    "LSTP-Net": {"SR": 97.8, "CR": 2.1, "TR": 0.1, "AS": 3145, "trials": 100},
+}
+"""The same for 10 robots / 35 obstacles (``artifacts/data/*_10_35.json``)."""
+
 PAPER_TABLES = {"table1": PAPER_TABLE1, "table2": PAPER_TABLE2,
-                # the original code's test worlds, which is where its numbers were measured
                 "table1-orig": PAPER_TABLE1, "table2-orig": PAPER_TABLE2}
+"""The paper's rows printed beside each protocol's table."""
+
+REFERENCES: dict[str, list[tuple[str, dict]]] = {
+    "table1": [("paper", PAPER_TABLE1)],
+    "table2": [("paper", PAPER_TABLE2)],
+    "table1-orig": [("paper", PAPER_TABLE1), ("orig code", ORIG_CODE_TABLE1)],
+    "table2-orig": [("paper", PAPER_TABLE2), ("orig code", ORIG_CODE_TABLE2)],
+}
+"""Reference rows per protocol: (label, rows); the ``-orig`` protocols also get the original
+code's own result files, measured in the world those protocols rebuild."""
 
 
 # ------------------------------------------------------------------------------------------
@@ -159,22 +189,24 @@ def _rate_cell(s: Mapping[str, Any], key: str, intervals: bool) -> str:
 
 def markdown_table(summaries: Sequence[Mapping[str, Any]], title: str | None = None,
                    paper: Mapping[str, Mapping[str, float]] | None = None, intervals: bool = True,
-                   notes: Sequence[str] = ()) -> str:
+                   notes: Sequence[str] = (),
+                   references: Sequence[tuple[str, Mapping[str, Mapping[str, float]]]] = ()) -> str:
     """One markdown table in the paper's layout: one row per policy, SR / CR / TR (percent, with
     95 % Wilson intervals) and AS (steps). Each summary needs ``policy`` plus ``summarize``'s keys;
     an optional ``trials`` column is shown. ``paper`` appends the paper's rows, marked
-    "(paper)", for the policies evaluated (all of them if none matches)."""
+    "(paper)", for the policies evaluated (all of them if none matches); ``references``
+    appends more such row sets, each marked with its label."""
     head = "| " + (title or "Policy") + " | SR % | CR % | TR % | AS | trials |"
     lines = [head, "|---|---|---|---|---|---|"]
     for s in summaries:
         lines.append(f"| {s['policy']} | {_rate_cell(s, 'SR', intervals)} | {_rate_cell(s, 'CR', intervals)} | "
                      f"{_rate_cell(s, 'TR', intervals)} | {_fmt(s.get('AS'))} | {s.get('trials', '')} |")
-    if paper:
-        names = [n for n in paper if any(str(s["policy"]).startswith(n) for s in summaries)] or list(paper)
+    for label, table in ([("paper", paper)] if paper else []) + list(references):
+        names = [n for n in table if any(str(s["policy"]).startswith(n) for s in summaries)] or list(table)
         for name in names:
-            p = paper[name]
-            lines.append(f"| {name} (paper) | {_fmt(p['SR'])} | {_fmt(p['CR'])} | {_fmt(p['TR'])} | "
-                         f"{_fmt(p['AS'])} | 1000 |")
+            p = table[name]
+            lines.append(f"| {name} ({label}) | {_fmt(p['SR'])} | {_fmt(p['CR'])} | {_fmt(p['TR'])} | "
+                         f"{_fmt(p['AS'])} | {int(p.get('trials', 1000))} |")
     out = "\n".join(lines)
     if notes:
         out += "\n\n" + "\n".join(f"{n}" for n in notes)

@@ -73,10 +73,14 @@ def test_markdown_table_layout():
     assert "LSTP-Net" not in t and t.endswith("* a note")
     # SPEC §9 rows as data; each paper row sums to ~100 %
     assert M.PAPER_TABLE2["LSTP-Net"] == {"SR": 92.97, "CR": 2.63, "TR": 4.40, "AS": 822.77}
-    for tab in (M.PAPER_TABLE1, M.PAPER_TABLE2):
+    for tab in (M.PAPER_TABLE1, M.PAPER_TABLE2, M.ORIG_CODE_TABLE1, M.ORIG_CODE_TABLE2):
         assert len(tab) == 5
         for row in tab.values():
             assert abs(row["SR"] + row["CR"] + row["TR"] - 100) < 0.15
+    # reference row sets with their own labels and trial counts
+    t2 = M.markdown_table([s], references=M.REFERENCES["table1-orig"])
+    assert "| NH-ORCA (paper) | 79.20 |" in t2 and "| NH-ORCA (orig code) | 41.80 | 31.50 | 26.70 | 1361.00 | 1000 |" in t2
+    assert set(M.REFERENCES) == {"table1", "table2", "table1-orig", "table2-orig"}
 
 
 def test_strict_json():
