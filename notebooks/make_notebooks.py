@@ -90,7 +90,8 @@ RESULTS = notebook(
     "The evaluation JSONs that `python -m lstp_jax.evaluate ... --json OUT` writes, as the paper's "
     "tables (with 95 % Wilson intervals) and bar charts, beside the paper's numbers.",
     '# parameters: evaluation JSON files, one or more per protocol\n'
-    'EVAL_JSONS = ["../docs/eval_table1.json", "../docs/eval_table2.json"]\n'
+    'EVAL_JSONS = ["../docs/eval_table1.json", "../docs/eval_table2.json", "../docs/eval_table1_orig.json",\n'
+    '              "../docs/eval_table2_orig.json"]\n'
     'OUT = None',
     [
         "import json\nfrom pathlib import Path\nimport matplotlib\nmatplotlib.use('Agg')\n"
@@ -102,25 +103,24 @@ RESULTS = notebook(
         "    return [r for r in rows if isinstance(r, dict) and 'SR' in r]\n\n"
         "rows = [r for p in EVAL_JSONS if Path(p).is_file() for r in summaries(p)]\n"
         "print(len(rows), 'policy rows from', [p for p in EVAL_JSONS if Path(p).is_file()])",
-        "## Tables beside the paper",
-        "paper = {'table1': metrics.PAPER_TABLE1, 'table2': metrics.PAPER_TABLE2}\n"
-        "titles = {'table1': 'Table I: 1 agent, 30 obstacles, 8x8 m', 'table2': 'Table II: 10 agents, 35 obstacles, 10x10 m'}\n"
-        "for protocol in ('table1', 'table2'):\n"
+        "## Tables beside the paper (and, for the `-orig` worlds, the original code's result files)",
+        "from lstp_jax.evaluate import PROTOCOLS\n"
+        "present = [p for p in PROTOCOLS if any(r.get('protocol') == p for r in rows)]\n"
+        "for protocol in present:\n"
         "    ours = [r for r in rows if r.get('protocol') == protocol]\n"
-        "    if ours:\n"
-        "        print(metrics.markdown_table(ours, title=titles[protocol], paper=paper[protocol]))\n"
-        "        print()",
+        "    print(metrics.markdown_table(ours, title=PROTOCOLS[protocol].title, references=metrics.REFERENCES[protocol]))\n"
+        "    print()",
         "## Bar charts",
-        "fig, axes = plt.subplots(1, 2, figsize=(12, 4))\n"
-        "for ax, protocol in zip(axes, ('table1', 'table2')):\n"
+        "fig, axes = plt.subplots(1, max(1, len(present)), figsize=(6 * max(1, len(present)), 4), squeeze=False)\n"
+        "for ax, protocol in zip(axes[0], present):\n"
         "    ours = [r for r in rows if r.get('protocol') == protocol]\n"
-        "    names = [f\"{r['policy']}\" for r in ours] + [f'paper {n}' for n in paper[protocol]]\n"
-        "    vals = np.array([[r['SR'], r['CR'], r['TR']] for r in ours] + [[p['SR'], p['CR'], p['TR']] for p in paper[protocol].values()], float)\n"
-        "    if len(vals):\n"
-        "        x = np.arange(len(names))\n"
-        "        for j, (k, c) in enumerate(zip(('SR', 'CR', 'TR'), ('tab:green', 'tab:red', 'tab:orange'))):\n"
-        "            ax.bar(x + (j - 1) * 0.27, vals[:, j], 0.27, label=k, color=c)\n"
-        "        ax.set_xticks(x, names, rotation=45, ha='right')\n"
+        "    paper = metrics.PAPER_TABLES[protocol]\n"
+        "    names = [f\"{r['policy']}\" for r in ours] + [f'paper {n}' for n in paper]\n"
+        "    vals = np.array([[r['SR'], r['CR'], r['TR']] for r in ours] + [[p['SR'], p['CR'], p['TR']] for p in paper.values()], float)\n"
+        "    x = np.arange(len(names))\n"
+        "    for j, (k, c) in enumerate(zip(('SR', 'CR', 'TR'), ('tab:green', 'tab:red', 'tab:orange'))):\n"
+        "        ax.bar(x + (j - 1) * 0.27, vals[:, j], 0.27, label=k, color=c)\n"
+        "    ax.set_xticks(x, names, rotation=45, ha='right')\n"
         "    ax.set_title(protocol); ax.set_ylabel('%'); ax.legend()\n"
         "fig.tight_layout()\n"
         "if OUT: Path(OUT).mkdir(parents=True, exist_ok=True); fig.savefig(Path(OUT) / 'results.png', dpi=100)",
