@@ -2,7 +2,7 @@
 
 ::
 
-    python -m pybullet_check.eval CKPT|orca [--protocol table1|table2] [--episodes N] [--seed S]
+    python -m pybullet_check.eval CKPT|orca [--protocol table1|table2|table1-orig|table2-orig] [--episodes N] [--seed S]
         [--scenario PATH] [--max-steps N] [--surrogate-dynamics default|calibrated] [--json OUT]
         [--no-progress]
 
@@ -78,7 +78,8 @@ except Exception:  # pragma: no cover - depends on the tree
 
 OUTCOMES = ("success", "collision", "trap")
 DEFAULT_TRIALS = 200
-PROTOCOL_PRESETS = {"table1": "single-30", "table2": "multi-10"}
+PROTOCOL_PRESETS = ({name: p.preset for name, p in _lev.PROTOCOLS.items()} if _HAVE_EVALUATE
+                    else {"table1": "single-30", "table2": "multi-10"})
 EVAL_SEED_BASE = 10_000
 
 
