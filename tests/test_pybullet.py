@@ -249,6 +249,22 @@ def test_eval_command_one_episode(tiny_ckpt, tmp_path, capsys):
     assert doc["max_steps"] == 30
 
 
+def test_eval_orig_world_starts_on_the_circle(tiny_ckpt, tmp_path, capsys):
+    """table1-orig in PyBullet: the same circle scene as the surrogate (start 17 m out)."""
+    from lstp_jax.evaluate import PROTOCOLS
+    from pybullet_check.eval import PROTOCOL_PRESETS, episode_scenes, eval_config, main
+    assert set(PROTOCOL_PRESETS) == set(PROTOCOLS)
+    cfg = eval_config("table1-orig", None, 30)
+    sc = episode_scenes(cfg, 0, 1, None)[0]
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(sc.start_pos), axis=-1), 17.0, rtol=1e-5)
+    out = tmp_path / "orig.json"
+    assert main([str(tiny_ckpt), "--protocol", "table1-orig", "--episodes", "1", "--max-steps", "30",
+                 "--json", str(out), "--no-progress"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["protocol"] == "table1-orig" and doc["pybullet"]["trials"] == 1
+    capsys.readouterr()
+
+
 def test_eval_missing_checkpoint_exits_2(tmp_path, capsys):
     from pybullet_check.eval import main
     assert main([str(tmp_path / "nope"), "--no-progress"]) == 2
