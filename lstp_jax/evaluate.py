@@ -98,11 +98,17 @@ class Protocol:
     title: str
     max_steps: int = 2500  # T_max in steps at the reference rate
     hz: float = 60.0  # reference control rate of T_max and of the paper's AS
+    note: str = ""  # printed under the protocol's tables
 
     @property
     def max_seconds(self) -> float:
         return self.max_steps / self.hz
 
+
+_ORIG_NOTE = ("* (orig code) rows: the original code's own result files for this world "
+              "(artifacts/data/*.json of xrdiao/LSTP-Nav), arrival radius 2.3 m (here 0.1 m), limit 500 s, "
+              "AS in its 40 Hz steps; (paper) rows: the paper's tables, which the paper says were "
+              "measured in 8×8 m / 10×10 m (the `table1` / `table2` protocols).")
 
 PROTOCOLS: dict[str, Protocol] = {
     "table1": Protocol("table1", "single-30", 1000, "Table I: 1 agent, 30 obstacles, 8×8 m"),
@@ -111,10 +117,10 @@ PROTOCOLS: dict[str, Protocol] = {
     # radius 17 m; its limit was 20000 steps at 40 Hz = 500 s, here 120 s)
     "table1-orig": Protocol("table1-orig", "orig-single-30", 1000,
                             "Table I, original code's world: 1 agent crossing 30 obstacles in 20×20 m (circle r = 17 m)",
-                            max_steps=7200),
+                            max_steps=7200, note=_ORIG_NOTE),
     "table2-orig": Protocol("table2-orig", "orig-multi-10", 100,
                             "Table II, original code's world: 10 agents swapping across a circle (r = 17 m), "
-                            "35 obstacles in 20×20 m", max_steps=7200),
+                            "35 obstacles in 20×20 m", max_steps=7200, note=_ORIG_NOTE),
 }
 
 
@@ -484,11 +490,8 @@ def table_notes(results: Sequence[dict], proto: Protocol) -> list[str]:
                      f"T_max = {r0['max_seconds']:.2f} s ({r0['max_steps']} steps at {r0['control_hz']:.4g} Hz),"
                      f"{det} seed {r0['seed']} (eval key {r0['eval_key']}); SR/CR/TR in % with 95 % Wilson "
                      f"intervals, AS = mean steps of the successes.")
-    if proto.name.endswith("-orig"):
-        notes.append("* (orig code) rows: the original code's own result files for this world "
-                     "(artifacts/data/*.json of xrdiao/LSTP-Nav), arrival radius 2.3 m (here 0.1 m), limit 500 s, "
-                     "AS in its 40 Hz steps; (paper) rows: the paper's tables, which the paper says were "
-                     "measured in 8×8 m / 10×10 m (the `table1` / `table2` protocols).")
+    if proto.note:
+        notes.append(proto.note)
     return notes
 
 

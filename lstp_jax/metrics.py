@@ -72,10 +72,6 @@ ORIG_CODE_TABLE2: dict[str, dict[str, float]] = {
 }
 """The same for 10 robots / 35 obstacles (``artifacts/data/*_10_35.json``)."""
 
-PAPER_TABLES = {"table1": PAPER_TABLE1, "table2": PAPER_TABLE2,
-                "table1-orig": PAPER_TABLE1, "table2-orig": PAPER_TABLE2}
-"""The paper's rows printed beside each protocol's table."""
-
 REFERENCES: dict[str, list[tuple[str, dict]]] = {
     "table1": [("paper", PAPER_TABLE1)],
     "table2": [("paper", PAPER_TABLE2)],
@@ -84,6 +80,9 @@ REFERENCES: dict[str, list[tuple[str, dict]]] = {
 }
 """Reference rows per protocol: (label, rows); the ``-orig`` protocols also get the original
 code's own result files, measured in the world those protocols rebuild."""
+
+PAPER_TABLES = {protocol: dict(refs)["paper"] for protocol, refs in REFERENCES.items()}
+"""The paper's rows of each protocol (its "paper" reference)."""
 
 
 # ------------------------------------------------------------------------------------------
