@@ -47,14 +47,29 @@ def bits(key: jax.Array, stream: int, shape: tuple[int, ...]) -> jax.Array:
     return _hash(idx * _GOLDEN + seed(key, stream))
 
 
+_BELOW_ONE = np.float32(1.0 - 2.0 ** -24)  # the largest float32 < 1
+
+
+def unit_from_bits(b: jax.Array) -> jax.Array:
+    """uint32 bits -> float32 in the open interval (0, 1): the top 24 bits, centred in their cell.
+
+    The cell centre of the top cell, 1 - 2**-25, is not a float32 and rounds to 1.0 (then
+    ``normal`` gave erfinv(1) = inf, once in 2**24 draws: the unclipped lateral slip turned a
+    robot's position into -inf in a long training run); it is capped at the largest float32
+    below 1. Every other value is unchanged by the cap.
+    """
+    u = (b >> 8).astype(jnp.float32) * np.float32(2.0 ** -24) + np.float32(2.0 ** -25)
+    return jnp.minimum(u, _BELOW_ONE)
+
+
 def uniform(key: jax.Array, stream: int, shape: tuple[int, ...], minval=0.0, maxval=1.0) -> jax.Array:
-    """Uniform float32 in the open interval (minval, maxval)."""
-    u = (bits(key, stream, shape) >> 8).astype(jnp.float32) * np.float32(2.0 ** -24) + np.float32(2.0 ** -25)
-    return minval + (maxval - minval) * u
+    """Uniform float32 in (minval, maxval) (the unit draw is in the open interval (0, 1); the
+    affine map to (minval, maxval) can round to an end of a wide range)."""
+    return minval + (maxval - minval) * unit_from_bits(bits(key, stream, shape))
 
 
 def normal(key: jax.Array, stream: int, shape: tuple[int, ...]) -> jax.Array:
-    """Standard normal float32 (inverse-CDF of ``uniform``)."""
+    """Standard normal float32 (inverse-CDF of ``uniform``; always finite, |x| < 5.4)."""
     return np.float32(np.sqrt(2.0)) * jax.scipy.special.erfinv(2.0 * uniform(key, stream, shape) - 1.0)
 
 
