@@ -143,7 +143,49 @@ def protocol_paths(protocol: str, episodes: int | None = None, seed: int = 0, re
             rows.append({"episode": e, "agent": a, "path_m": None if not np.isfinite(L) else float(L),
                          "straight_m": straight})
     return {"protocol": protocol, "seed": seed, "res": res, "episodes": n, "trials": rows,
-            "max_seconds": ev.get_protocol(protocol).max_seconds, "v_max": cfg.robot.v_max}
+            "max_seconds": ev.get_protocol(protocol).max_seconds, "v_max": cfg.robot.v_max,
+            "_scenes": scenes, "_config": cfg}
+
+
+def plot_infeasible(plan: dict, out: str | Path, max_panels: int = 6) -> int:
+    """Draw up to ``max_panels`` infeasible agent-trials: the robot centre's free space (white),
+    the grown obstacles (grey), the footprints, start (circle) and goal (star). Returns the
+    number of panels drawn (0: nothing infeasible, no file written)."""
+    from .viz import _plt, draw_obstacles
+    bad = [t for t in plan["trials"] if t["path_m"] is None][:max_panels]
+    if not bad:
+        return 0
+    plt = _plt()
+    scenes, cfg = plan["_scenes"], plan["_config"]
+    xs, ys = grid_axes(cfg, plan["res"])
+    grow = cfg.robot.radius + cfg.reward.collision_distance
+    cols = min(3, len(bad))
+    rows = math.ceil(len(bad) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 4 * rows), squeeze=False)
+    for ax, t in zip(axes.ravel(), bad):
+        e, a = t["episode"], t["agent"]
+        obs = jax.tree.map(lambda x: x[e], scenes.obstacles)
+        free = free_mask(obs, xs, ys, grow)
+        r = plan["res"] / 2
+        ax.imshow(free, origin="lower", cmap="gray", vmin=-1, vmax=1,
+                  extent=(xs[0] - r, xs[-1] + r, ys[0] - r, ys[-1] + r), zorder=0)
+        draw_obstacles(ax, obs)
+        sp, g = np.asarray(scenes.start_pos[e][a]), np.asarray(scenes.goal[e][a])
+        ax.plot(*sp, "o", color="tab:blue", ms=7, zorder=3)
+        ax.plot(*g, "*", color="tab:red", ms=12, zorder=3)
+        ax.set_title(f"episode {e}, agent {a}: no path", fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xlim(xs[0], xs[-1])
+        ax.set_ylim(ys[0], ys[-1])
+    for ax in axes.ravel()[len(bad):]:
+        ax.axis("off")
+    fig.suptitle(f"{plan['protocol']} (seed {plan['seed']}): trials with no collision-free path "
+                 f"(white: where the robot's centre fits, grid {plan['res']} m)", fontsize=10)
+    fig.tight_layout()
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return len(bad)
 
 
 def summarize(plan: dict, records: dict | None = None) -> dict:
@@ -194,6 +236,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--res", type=float, default=0.02, help="grid cell, m")
     ap.add_argument("--records", default=None, help="an lstp_jax.evaluate --json file of the same protocol and seed")
     ap.add_argument("--json", default=None, help="write the per-trial path lengths and the summary here")
+    ap.add_argument("--plot", default=None, help="draw up to 6 infeasible trials to this PNG")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     if not (0 < a.res <= 0.1):
@@ -226,8 +269,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"| {r['policy']} | {r['trials']} | {_fmt(r['feasible_SR'])} / {_fmt(r['feasible_CR'])} / "
                   f"{_fmt(r['feasible_TR'])} ({r['feasible_trials']}) | {_fmt(r['infeasible_SR'])} / "
                   f"{_fmt(r['infeasible_CR'])} / {_fmt(r['infeasible_TR'])} ({r['infeasible_trials']}) |")
+    if a.plot:
+        k = plot_infeasible(plan, a.plot)
+        print(f"wrote {a.plot} ({k} infeasible trials)" if k else "no infeasible trial to plot")
     if a.json:
-        Path(a.json).write_text(json.dumps({"plan": plan, "summary": s}, indent=1))
+        keep = {k: v for k, v in plan.items() if not k.startswith("_")}
+        Path(a.json).write_text(json.dumps({"plan": keep, "summary": s}, indent=1))
         print(f"wrote {a.json}")
     return 0
 

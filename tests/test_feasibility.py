@@ -82,6 +82,9 @@ def test_protocol_summary_and_records_split(tmp_path):
     assert row["feasible_trials"] == n_feas and row["feasible_SR"] == (100.0 if n_feas else None)
     with pytest.raises(ValueError, match="protocol"):
         fz.summarize(plan, {"protocol": "table2", "results": []})
+    # the plot draws the infeasible trials only, or nothing
+    k = fz.plot_infeasible(plan, tmp_path / "bad.png")
+    assert k == 6 - n_feas and (tmp_path / "bad.png").is_file() == (k > 0)
     with pytest.raises(ValueError, match="seed"):
         fz.summarize(plan, {"protocol": "table1", "results": [{"policy": "p", "seed": 3, "records": recs}]})
 
