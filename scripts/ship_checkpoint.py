@@ -1,7 +1,10 @@
 """Copy a run's newest checkpoint (policy parameters + metadata) and its records into a folder
 that ``lstp_jax.checkpoint.load`` and ``python -m export`` read, for shipping in the repository.
 
-    python scripts/ship_checkpoint.py runs/lstp checkpoints/lstp
+    python scripts/ship_checkpoint.py runs/lstp checkpoints/lstp [--update N]
+
+``--update N`` ships the run's checkpoint of update N instead of the newest (a checkpoint
+selected on an evaluation while the run went on); TRAINING.md then says so.
 
 Copies ``params/`` and ``meta.json`` of the newest checkpoint, plus the run's ``config.json``,
 ``metrics.csv``, ``command.txt`` and ``curriculum.log``, and writes ``TRAINING.md`` with the
@@ -19,9 +22,17 @@ from pathlib import Path
 from lstp_jax import checkpoint
 
 
-def ship(run: Path, dest: Path) -> Path:
-    ck = checkpoint.latest(run)
+def ship(run: Path, dest: Path, update: int | None = None) -> Path:
+    newest = checkpoint.latest(run)
+    if update is None:
+        ck = newest
+    else:
+        ck = run / "checkpoints" / f"step_{update:09d}"
+        if not ck.is_dir():
+            raise SystemExit(f"error: {ck} does not exist (checkpoints there: "
+                             f"{sorted(p.name for p in (run / 'checkpoints').glob('step_*'))})")
     meta = checkpoint.read_meta(ck)
+    later = checkpoint.read_meta(newest)["update"]
     if dest.exists():
         shutil.rmtree(dest)
     dest.mkdir(parents=True)
@@ -66,7 +77,9 @@ def ship(run: Path, dest: Path) -> Path:
         "`--init-params` where listed; the warm-start sources' metrics are the `warm_start_*` files), in order:", "",
         "```", *lineage, *cmds, "```", "",
         f"- checkpoint: update {meta['update']}, {meta['agent_steps']:,} agent-steps, stage `{meta['stage']}` "
-        f"(curriculum {' -> '.join(tc['stages'])})",
+        f"(curriculum {' -> '.join(tc['stages'])})" + (
+            f"; selected: the run went on to update {later} (the commands after the first one), and this "
+            f"checkpoint scored best on the selection evaluation (docs/training-log.md)" if later > meta["update"] else ""),
         f"- wall-clock: {meta['wall_s'] / 60:.1f} min; median end-to-end throughput "
         f"{sorted(sps)[len(sps) // 2]:,.0f} agent-steps/s",
         f"- machine: {meta['machine']} (shared with other jobs: see docs/training-log.md)",
@@ -90,4 +103,10 @@ def load_config_field(run: Path, name: str):
 
 
 if __name__ == "__main__":
-    print(ship(Path(sys.argv[1]), Path(sys.argv[2])))
+    import argparse
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run")
+    ap.add_argument("dest")
+    ap.add_argument("--update", type=int, default=None, help="ship this update's checkpoint (default: the newest)")
+    a = ap.parse_args()
+    print(ship(Path(a.run), Path(a.dest), a.update))

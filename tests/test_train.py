@@ -151,3 +151,25 @@ def test_step_reward_hz_keeps_the_obstacle_penalty_per_second():
     np.testing.assert_allclose(per_second[(15.0, 0.0)], per_second[(60.0, 0.0)] / 4, rtol=1e-5)
     with pytest.raises(ValueError, match="--step-reward-hz"):
         TrainConfig(step_reward_hz=-1.0).validate()
+
+
+def test_ship_a_selected_checkpoint_with_its_lineage(tmp_path):
+    sys.path.insert(0, str(os.path.join(os.path.dirname(__file__), "..", "scripts")))
+    from ship_checkpoint import ship
+    base = train(TrainConfig(**TINY, total_steps=16, out=str(tmp_path / "base")), command="python -m lstp_jax.train A")
+    warm = train(TrainConfig(**TINY, total_steps=48, keep_checkpoints=5, out=str(tmp_path / "warm"),
+                             init_params=str(base)), command="python -m lstp_jax.train B")
+    dest = ship(warm, tmp_path / "ship", update=2)
+    pol = checkpoint.load(dest)
+    assert pol.meta["update"] == 2
+    src = checkpoint.load(warm / "checkpoints" / "step_000000002")
+    for x, y in zip(jax.tree.leaves(pol.params), jax.tree.leaves(src.params)):
+        np.testing.assert_array_equal(x, y)
+    text = (dest / "TRAINING.md").read_text()
+    assert text.index("python -m lstp_jax.train A") < text.index("python -m lstp_jax.train B")
+    assert "update 2," in text and "went on to update 3" in text
+    assert (dest / "warm_start_base_metrics.csv").is_file()
+    with pytest.raises(SystemExit, match="does not exist"):
+        ship(warm, tmp_path / "ship2", update=99)
+    newest = ship(warm, tmp_path / "ship3")
+    assert checkpoint.load(newest).meta["update"] == 3 and "went on" not in (newest / "TRAINING.md").read_text()
