@@ -14,12 +14,14 @@ commands, the wall-clock time, agent-steps, throughput and the machine. The full
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import shutil
 import sys
 from pathlib import Path
 
 from lstp_jax import checkpoint
+from lstp_jax.ppo import PPOConfig
 
 
 def ship(run: Path, dest: Path, update: int | None = None) -> Path:
@@ -49,7 +51,7 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
     cmds = (run / "command.txt").read_text().strip().splitlines() if (run / "command.txt").is_file() else []
     tc = meta["train_config"]
     # a warm start (--init-params): the source run's commands come first, its records beside ours
-    lineage, src = [], tc.get("init_params")
+    lineage, src, sources = [], tc.get("init_params"), []
     while src:
         src_run = Path(src)
         src_run = src_run if (src_run / "command.txt").is_file() else src_run.parent.parent
@@ -57,18 +59,24 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
             lineage.insert(0, f"# (warm start from {src}: its commands are not on this machine)")
             break
         lineage[:0] = (src_run / "command.txt").read_text().strip().splitlines()
+        src_ck = Path(src) if (Path(src) / "meta.json").is_file() else checkpoint.latest(src_run)
+        src_meta = checkpoint.read_meta(src_ck)
+        sources.insert(0, (src_ck, src_meta))
         for name in ("metrics.csv", "curriculum.log"):
             if (src_run / name).is_file():
                 shutil.copy(src_run / name, dest / f"warm_start_{src_run.name}_{name}")
         src = load_config_field(src_run, "init_params")
+    src_text = ", ".join(f"{c} at update {m['update']}" for c, m in sources)
     extra = []
     ppo = tc.get("ppo", {})
     if tc.get("init_log_std", 0.0) != 0.0:
         extra.append(f"initial log-std {tc['init_log_std']} (spec 0)")
     if tc.get("replay_len", 300) != 300:
         extra.append(f"replay buffer {tc['replay_len']} steps (spec 300)")
-    if ppo.get("ent_coef", 0.01) != 0.01:
-        extra.append(f"entropy coefficient {ppo['ent_coef']} (spec 0.01)")
+    spec_ppo = dataclasses.asdict(PPOConfig())
+    for k, v in ppo.items():
+        if k in spec_ppo and v != spec_ppo[k] and k != "total_updates_for_anneal":
+            extra.append(f"ppo.{k} {v} (spec {spec_ppo[k]})")
     if tuple(tc["stages"]) != ("single-5", "single-30", "multi-10"):
         extra.append(f"curriculum stages {' -> '.join(tc['stages'])} (spec single-5 -> single-30 -> multi-10)")
     text = [
@@ -80,10 +88,14 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
         f"(curriculum {' -> '.join(tc['stages'])})" + (
             f"; selected: the run went on to update {later} (the commands after the first one), and this "
             f"checkpoint scored best on the selection evaluation (docs/training-log.md)" if later > meta["update"] else ""),
+        *([f"- with its warm-start source(s) ({src_text}): "
+           f"{meta['agent_steps'] + sum(m['agent_steps'] for _, m in sources):,} agent-steps and "
+           f"{(meta['wall_s'] + sum(m['wall_s'] for _, m in sources)) / 60:.1f} min of training in all"]
+          if sources else []),
         f"- wall-clock: {meta['wall_s'] / 60:.1f} min; median end-to-end throughput "
         f"{sorted(sps)[len(sps) // 2]:,.0f} agent-steps/s",
         f"- machine: {meta['machine']} (shared with other jobs: see docs/training-log.md)",
-        f"- training settings differing from the spec: control rate {tc['control_hz']} Hz "
+        f"- training settings of the last command differing from the spec: control rate {tc['control_hz']} Hz "
         f"(spec 60 Hz), T_max {tc['max_steps']} steps (same 41.7 s), {tc['num_envs']} envs "
         f"(single-agent stages) / {tc['num_envs_multi']} (multi-agent)" + "".join(f"; {x}" for x in extra),
         f"- last 20 updates (training rollouts): SR {mean('SR'):.3f}, CR {mean('CR'):.3f}, "

@@ -167,7 +167,7 @@ def test_ship_a_selected_checkpoint_with_its_lineage(tmp_path):
         np.testing.assert_array_equal(x, y)
     text = (dest / "TRAINING.md").read_text()
     assert text.index("python -m lstp_jax.train A") < text.index("python -m lstp_jax.train B")
-    assert "update 2," in text and "went on to update 3" in text
+    assert "update 2," in text and "went on to update 3" in text and "in all" in text
     assert (dest / "warm_start_base_metrics.csv").is_file()
     with pytest.raises(SystemExit, match="does not exist"):
         ship(warm, tmp_path / "ship2", update=99)
