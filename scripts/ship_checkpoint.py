@@ -40,11 +40,10 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
     dest.mkdir(parents=True)
     shutil.copytree(ck / "params", dest / "params")
     shutil.copy(ck / "meta.json", dest / "meta.json")
-    for name in ("config.json", "metrics.csv", "command.txt", "curriculum.log"):
+    for name in ("config.json", "command.txt", "curriculum.log"):
         if (run / name).is_file():
             shutil.copy(run / name, dest / name)
-    rows = list(csv.DictReader(open(run / "metrics.csv")))
-    rows = [r for r in rows if int(float(r["update"])) <= meta["update"]]
+    rows = copy_metrics(run / "metrics.csv", dest / "metrics.csv", meta["update"])
     last = rows[-20:]
     mean = lambda k: sum(float(r[k]) for r in last) / max(1, len(last))
     sps = [float(r["steps_per_s"]) for r in rows[1:]] or [0.0]
@@ -62,7 +61,9 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
         src_ck = Path(src) if (Path(src) / "meta.json").is_file() else checkpoint.latest(src_run)
         src_meta = checkpoint.read_meta(src_ck)
         sources.insert(0, (src_ck, src_meta))
-        for name in ("metrics.csv", "curriculum.log"):
+        if (src_run / "metrics.csv").is_file():
+            copy_metrics(src_run / "metrics.csv", dest / f"warm_start_{src_run.name}_metrics.csv", src_meta["update"])
+        for name in ("curriculum.log", "config.json"):
             if (src_run / name).is_file():
                 shutil.copy(src_run / name, dest / f"warm_start_{src_run.name}_{name}")
         src = load_config_field(src_run, "init_params")
@@ -106,6 +107,20 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
     (dest / "TRAINING.md").write_text("\n".join(text) + "\n")
     checkpoint.load(dest)  # it must load
     return dest
+
+
+def copy_metrics(src: Path, dst: Path, update: int) -> list[dict]:
+    """Copy a run's metrics CSV up to (and including) ``update``: the rows that produced the
+    shipped checkpoint, not those of a run that went on. Returns those rows."""
+    with open(src, newline="") as f:
+        reader = csv.DictReader(f)
+        fields = reader.fieldnames or []
+        rows = [r for r in reader if int(float(r["update"])) <= update]
+    with open(dst, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+    return rows
 
 
 def load_config_field(run: Path, name: str):

@@ -169,6 +169,17 @@ def test_ship_a_selected_checkpoint_with_its_lineage(tmp_path):
     assert text.index("python -m lstp_jax.train A") < text.index("python -m lstp_jax.train B")
     assert "update 2," in text and "went on to update 3" in text and "in all" in text
     assert (dest / "warm_start_base_metrics.csv").is_file()
+    # the shipped CSV stops at the shipped update (the run went on to 3)
+    lines = (dest / "metrics.csv").read_text().splitlines()
+    assert len(lines) == 3 and lines[-1].startswith("2,")
+    # the learning-curve script joins the warm start's rows before the shipped run's
+    from plot_learning_curves import joined, lineage, main as plot_main
+    segs = lineage(dest)
+    assert [name for name, _ in segs] == ["base", "ship"]
+    m, joins = joined(segs)
+    assert len(m["agent_steps"]) == 1 + 2 and np.all(np.diff(m["agent_steps"]) > 0) and joins == [16.0]
+    assert plot_main([str(dest), "--out", str(tmp_path / "curves.png")]) == 0 and (tmp_path / "curves.png").is_file()
+    assert plot_main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "x.png")]) == 2
     with pytest.raises(SystemExit, match="does not exist"):
         ship(warm, tmp_path / "ship2", update=99)
     newest = ship(warm, tmp_path / "ship3")
