@@ -35,6 +35,11 @@ from .geometry import footprint_sdf
 from .types import Obstacles
 
 
+def grown_radius(config: Config) -> float:
+    """The robot's disk grown by the collision distance: the clearance a free cell needs."""
+    return config.robot.radius + config.reward.collision_distance
+
+
 def grid_axes(config: Config, res: float, margin: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Cell-centre coordinates (x, y) covering the arena plus ``margin`` (default: the largest
     footprint extent + the grown radius + 2 cells, so the outer ring is free)."""
@@ -42,7 +47,7 @@ def grid_axes(config: Config, res: float, margin: float | None = None) -> tuple[
     if margin is None:
         reach = max(w.sphere_radius, w.cube_size / math.sqrt(2.0), w.capsule_radius + w.capsule_length / 2,
                     w.cylinder_radius)
-        margin = reach + config.robot.radius + config.reward.collision_distance + 2 * res
+        margin = reach + grown_radius(config) + 2 * res
     hx, hy = w.arena[0] / 2 + margin, w.arena[1] / 2 + margin
     nx, ny = int(math.ceil(2 * hx / res)), int(math.ceil(2 * hy / res))
     xs = -hx + res * (np.arange(nx) + 0.5)
@@ -101,7 +106,7 @@ def shortest_paths(obs: Obstacles, starts: np.ndarray, goals: np.ndarray, config
     obstacles (inf where none exists): (A,)."""
     from scipy.sparse.csgraph import dijkstra
     xs, ys = grid_axes(config, res)
-    grow = config.robot.radius + config.reward.collision_distance
+    grow = grown_radius(config)
     free = free_mask(obs, xs, ys, grow)
     g = _graph(free, res)
     out = np.full(len(starts), np.inf)
@@ -143,7 +148,7 @@ def protocol_paths(protocol: str, episodes: int | None = None, seed: int = 0, re
             rows.append({"episode": e, "agent": a, "path_m": None if not np.isfinite(L) else float(L),
                          "straight_m": straight})
     return {"protocol": protocol, "seed": seed, "res": res, "episodes": n, "trials": rows,
-            "max_seconds": ev.get_protocol(protocol).max_seconds, "v_max": cfg.robot.v_max,
+            "max_seconds": proto.max_seconds, "v_max": cfg.robot.v_max,
             "_scenes": scenes, "_config": cfg}
 
 
@@ -158,7 +163,7 @@ def plot_infeasible(plan: dict, out: str | Path, max_panels: int = 6) -> int:
     plt = _plt()
     scenes, cfg = plan["_scenes"], plan["_config"]
     xs, ys = grid_axes(cfg, plan["res"])
-    grow = cfg.robot.radius + cfg.reward.collision_distance
+    grow = grown_radius(cfg)
     cols = min(3, len(bad))
     rows = math.ceil(len(bad) / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 4 * rows), squeeze=False)

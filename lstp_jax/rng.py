@@ -68,9 +68,14 @@ def uniform(key: jax.Array, stream: int, shape: tuple[int, ...], minval=0.0, max
     return minval + (maxval - minval) * unit_from_bits(bits(key, stream, shape))
 
 
+def normal_from_unit(u: jax.Array) -> jax.Array:
+    """Standard normal quantile of ``u`` in (0, 1): sqrt(2) erfinv(2u - 1)."""
+    return np.float32(np.sqrt(2.0)) * jax.scipy.special.erfinv(2.0 * u - 1.0)
+
+
 def normal(key: jax.Array, stream: int, shape: tuple[int, ...]) -> jax.Array:
     """Standard normal float32 (inverse-CDF of ``uniform``; always finite, |x| < 5.4)."""
-    return np.float32(np.sqrt(2.0)) * jax.scipy.special.erfinv(2.0 * uniform(key, stream, shape) - 1.0)
+    return normal_from_unit(uniform(key, stream, shape))
 
 
 def split(key: jax.Array, num: int) -> jax.Array:

@@ -361,16 +361,23 @@ def load_saved_config(run: str | Path) -> TrainConfig:
     return dataclasses.replace(TrainConfig.from_dict(json.loads(p.read_text())["train"]), resume=str(run))
 
 
-def _truncate_csv(path: Path, update: int) -> None:
-    """Keep the header and the rows up to ``update`` (resume) or start a new file."""
-    rows = []
-    if update > 0 and path.is_file():
-        with open(path) as f:
-            rows = [r for r in csv.DictReader(f) if int(float(r["update"])) <= update]
+def metrics_rows(path: Path, update: int) -> list[dict]:
+    """The rows of a run's ``metrics.csv`` up to and including ``update``."""
+    with open(path, newline="") as f:
+        return [r for r in csv.DictReader(f) if int(float(r["update"])) <= update]
+
+
+def write_metrics(path: Path, rows: list[dict]) -> None:
+    """Write ``rows`` as a metrics CSV (the ``METRIC_KEYS`` columns)."""
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=METRIC_KEYS, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
+
+
+def _truncate_csv(path: Path, update: int) -> None:
+    """Keep the header and the rows up to ``update`` (resume) or start a new file."""
+    write_metrics(path, metrics_rows(path, update) if update > 0 and path.is_file() else [])
 
 
 def _append_csv(path: Path, row: dict) -> None:

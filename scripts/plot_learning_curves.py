@@ -32,11 +32,17 @@ def lineage(folder: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
     """[(segment name, metrics)] oldest first: the warm-start sources, then the folder's own."""
     if not (folder / "metrics.csv").is_file():
         raise FileNotFoundError(f"{folder / 'metrics.csv'} does not exist: is {str(folder)!r} a shipped checkpoint?")
-    segs = []
-    for p in sorted(folder.glob("warm_start_*_metrics.csv")):
-        name = p.name[len("warm_start_"):-len("_metrics.csv")]
-        segs.append((name, with_stage_names(read_rows(p), folder / f"warm_start_{name}_config.json")))
-    segs.append((folder.name, with_stage_names(read_rows(folder / "metrics.csv"), folder / "config.json")))
+    segs = [(folder.name, with_stage_names(read_rows(folder / "metrics.csv"), folder / "config.json"))]
+    config = folder / "config.json"
+    # follow the --init-params chain back: each source's config names the next source
+    while config.is_file() and (src := json.loads(config.read_text())["train"].get("init_params")):
+        src = Path(src)
+        name = (src if not (src / "meta.json").is_file() else src.parent.parent).name
+        rows = folder / f"warm_start_{name}_metrics.csv"
+        if not rows.is_file():
+            break
+        config = folder / f"warm_start_{name}_config.json"
+        segs.insert(0, (name, with_stage_names(read_rows(rows), config)))
     return segs
 
 

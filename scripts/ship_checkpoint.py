@@ -13,7 +13,6 @@ commands, the wall-clock time, agent-steps, throughput and the machine. The full
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import shutil
@@ -22,6 +21,7 @@ from pathlib import Path
 
 from lstp_jax import checkpoint
 from lstp_jax.ppo import PPOConfig
+from lstp_jax.train import metrics_rows, write_metrics
 
 
 def ship(run: Path, dest: Path, update: int | None = None) -> Path:
@@ -87,8 +87,8 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
         "```", *lineage, *cmds, "```", "",
         f"- checkpoint: update {meta['update']}, {meta['agent_steps']:,} agent-steps, stage `{meta['stage']}` "
         f"(curriculum {' -> '.join(tc['stages'])})" + (
-            f"; selected: the run went on to update {later} (the commands after the first one), and this "
-            f"checkpoint scored best on the selection evaluation (docs/training-log.md)" if later > meta["update"] else ""),
+            f"; selected from a run that went on to update {later} (the commands after the first one; "
+            f"why this update: docs/training-log.md)" if later > meta["update"] else ""),
         *([f"- with its warm-start source(s) ({src_text}): "
            f"{meta['agent_steps'] + sum(m['agent_steps'] for _, m in sources):,} agent-steps and "
            f"{(meta['wall_s'] + sum(m['wall_s'] for _, m in sources)) / 60:.1f} min of training in all"]
@@ -112,14 +112,8 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
 def copy_metrics(src: Path, dst: Path, update: int) -> list[dict]:
     """Copy a run's metrics CSV up to (and including) ``update``: the rows that produced the
     shipped checkpoint, not those of a run that went on. Returns those rows."""
-    with open(src, newline="") as f:
-        reader = csv.DictReader(f)
-        fields = reader.fieldnames or []
-        rows = [r for r in reader if int(float(r["update"])) <= update]
-    with open(dst, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        w.writerows(rows)
+    rows = metrics_rows(src, update)
+    write_metrics(dst, rows)
     return rows
 
 

@@ -23,7 +23,7 @@ def test_unit_draw_is_inside_the_open_interval_for_every_top_pattern():
 def test_normal_is_finite_at_the_extreme_bits():
     # erfinv(2u - 1) of the extreme unit draws: finite and about +-5.4 sigma
     u = rng.unit_from_bits(jnp.asarray(np.array([0, 0xFFFFFFFF], np.uint32)))
-    z = np.asarray(np.float32(np.sqrt(2.0)) * jax.scipy.special.erfinv(2.0 * u - 1.0))
+    z = np.asarray(rng.normal_from_unit(u))
     assert np.isfinite(z).all()
     assert 5.0 < -z[0] < 6.0 and 5.0 < z[1] < 6.0
 
