@@ -28,7 +28,7 @@ from . import dynamics, reward as reward_mod, rng, sensor
 from .config import Config
 from .geometry import clearance, disk_gap
 from .replay import ReplayBuffer, Snapshot, init_buffer, restore_target, write
-from .scenario import load_scene, sample_scene
+from .scenario import load_scenario, sample_scene
 from .types import Observation, Scene
 
 
@@ -68,8 +68,9 @@ class NavEnv:
 
     @classmethod
     def from_scenario(cls, path: str | Path, config: Config) -> "NavEnv":
-        """An environment that always starts from the scene of a JSON scenario file."""
-        scene = load_scene(path, config)
+        """An environment that always starts from the scene of a JSON scenario file, in ``config``
+        with the file's world (its ``arena`` and number of agents)."""
+        scene, config = load_scenario(path, config)
         return cls(config, scene)
 
     @property

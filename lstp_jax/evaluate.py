@@ -81,7 +81,7 @@ from .dynamics import command_from_action
 from .env import NavEnv
 from .orca import OrcaConfig, orca_command
 from .ppo import flat_inputs
-from .scenario import ScenarioError, load_scene, sample_scene
+from .scenario import ScenarioError, load_scenario, sample_scene
 from .types import Scene
 
 EVAL_SEED_BASE = 10_000
@@ -550,7 +550,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for f in files:
             if f is not None:
                 for s in specs:  # validates the file against every policy's config
-                    load_scene(f, eval_config(proto, s.config, args.max_steps))
+                    load_scenario(f, eval_config(proto, s.config, args.max_steps))
     except ScenarioError as e:
         return fail(str(e))
     for out in (args.json, args.plot):

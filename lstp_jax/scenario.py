@@ -158,17 +158,55 @@ def sample_scene_checked(key: jax.Array, config: Config) -> Scene:
 
 # -- JSON scenario files -------------------------------------------------------------------
 
-def _num(entry: dict, key: str, where: str) -> float:
-    if key not in entry:
-        raise ScenarioError(f"{where}: missing key {key!r}")
-    v = entry[key]
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-        raise ScenarioError(f"{where}: {key!r} must be a finite number, got {v!r}")
+def _fmt(v: Any) -> str:
+    """A JSON value as the file spells it (NaN / Infinity as Python's json writes them)."""
+    try:
+        return json.dumps(v)
+    except (TypeError, ValueError):
+        return repr(v)
+
+
+def _finite(v: Any, field: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ScenarioError(f"{field} = {_fmt(v)} is not a finite number")
     return float(v)
 
 
+def _num(entry: dict, key: str, where: str, default: float | None = None) -> float:
+    """``entry[key]`` as a finite float; ``where`` is ``"FILE: agents[3]"``."""
+    if key not in entry:
+        if default is not None:
+            return default
+        raise ScenarioError(f"{where}: missing key {key!r}")
+    return _finite(entry[key], f"{where}.{key}")
+
+
+def _arena(d: dict, config: Config, source: str) -> tuple[float, float]:
+    if "arena" not in d:
+        return tuple(float(a) for a in config.world.arena)
+    arena = d["arena"]
+    if not isinstance(arena, list) or len(arena) != 2:
+        raise ScenarioError(f"{source}: arena = {_fmt(arena)} must be [width, height] in metres")
+    out = tuple(_finite(a, f"{source}: arena[{i}]") for i, a in enumerate(arena))
+    for i, a in enumerate(out):
+        if a <= 0:
+            raise ScenarioError(f"{source}: arena[{i}] = {_fmt(arena[i])} must be > 0 m")
+    return out
+
+
+def _inside(p: list[float], arena: tuple[float, float], fields: tuple[str, str]) -> None:
+    for field, v, half in zip(fields, p, (arena[0] / 2, arena[1] / 2)):
+        if abs(v) > half + 1e-6:
+            raise ScenarioError(f"{field} = {v:g} is outside the arena [{-half:g}, {half:g}] "
+                                f"(arena {arena[0]:g} x {arena[1]:g} m, centred on the origin); "
+                                f"move it or widen 'arena'")
+
+
 def scene_from_dict(d: dict, config: Config, source: str = "<dict>", key: jax.Array | None = None) -> Scene:
-    """Build a Scene from the JSON form; errors name ``source`` and the offending entry."""
+    """Build a Scene from the JSON form; errors name ``source`` and the offending field.
+
+    Every number must be finite; every start and goal must lie inside the arena (the file's
+    ``arena``, else the config's); no robot may start or have its goal inside an obstacle."""
     if not isinstance(d, dict):
         raise ScenarioError(f"{source}: top level must be an object")
     for k in ("obstacles", "agents"):
@@ -176,10 +214,7 @@ def scene_from_dict(d: dict, config: Config, source: str = "<dict>", key: jax.Ar
             raise ScenarioError(f"{source}: missing key {k!r}")
         if not isinstance(d[k], list):
             raise ScenarioError(f"{source}: {k!r} must be a list")
-    arena = d.get("arena", list(config.world.arena))
-    if (not isinstance(arena, list) or len(arena) != 2
-            or not all(isinstance(a, (int, float)) and a > 0 for a in arena)):
-        raise ScenarioError(f"{source}: 'arena' must be [width, height] with both > 0, got {arena!r}")
+    arena = _arena(d, config, source)
     world = config.world
     half_t, rad_t = shape_table(world)
     shapes, pos, yaw = [], [], []
@@ -189,11 +224,11 @@ def scene_from_dict(d: dict, config: Config, source: str = "<dict>", key: jax.Ar
             raise ScenarioError(f"{where}: must be an object")
         if "shape" not in o:
             raise ScenarioError(f"{where}: missing key 'shape'")
-        if o["shape"] not in SHAPES:
+        if not isinstance(o["shape"], str) or o["shape"] not in SHAPES:
             raise ScenarioError(f"{where}: unknown shape {o['shape']!r}; known shapes: {list(SHAPES)}")
         shapes.append(SHAPES.index(o["shape"]))
         pos.append([_num(o, "x", where), _num(o, "y", where)])
-        yaw.append(float(o.get("yaw", 0.0)))
+        yaw.append(_num(o, "yaw", where, default=0.0))
     m = len(shapes)
     shape_arr = np.array(shapes + [0] * (m == 0), np.int32)
     obs = Obstacles(
@@ -212,45 +247,70 @@ def scene_from_dict(d: dict, config: Config, source: str = "<dict>", key: jax.Ar
         if not isinstance(a, dict):
             raise ScenarioError(f"{where}: must be an object")
         starts.append([_num(a, "x", where), _num(a, "y", where)])
-        syaw.append(_num(a, "yaw", where) if "yaw" in a else 0.0)
-        g = a.get("goal")
-        if (not isinstance(g, list) or len(g) != 2
-                or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in g)):
-            raise ScenarioError(f"{where}: 'goal' must be [gx, gy], got {g!r}")
-        goals.append([float(g[0]), float(g[1])])
+        syaw.append(_num(a, "yaw", where, default=0.0))
+        if "goal" not in a:
+            raise ScenarioError(f"{where}: missing key 'goal'")
+        g = a["goal"]
+        if not isinstance(g, list) or len(g) != 2:
+            raise ScenarioError(f"{where}: 'goal' must be [gx, gy], got {_fmt(g)}")
+        goals.append([_finite(v, f"{where}.goal[{j}]") for j, v in enumerate(g)])
+        _inside(starts[-1], arena, (f"{where}.x", f"{where}.y"))
+        _inside(goals[-1], arena, (f"{where}.goal[0]", f"{where}.goal[1]"))
     starts_a = jnp.asarray(np.array(starts, np.float32))
-    sdf = np.asarray(footprint_sdf(starts_a, obs)).min(-1) - config.robot.radius
-    for i, s in enumerate(sdf):
-        if s < 0:
-            raise ScenarioError(f"{source}: agents[{i}] starts inside an obstacle "
-                                f"(its disk overlaps a footprint by {-s:.3f} m)")
+    goals_a = jnp.asarray(np.array(goals, np.float32))
+    for what, pts in (("starts", starts_a), ("has its goal", goals_a)):
+        sdf = np.asarray(footprint_sdf(pts, obs)).min(-1) - config.robot.radius
+        for i, s in enumerate(sdf):
+            if s < 0:
+                raise ScenarioError(f"{source}: agents[{i}] {what} inside an obstacle "
+                                    f"(its disk overlaps a footprint by {-s:.3f} m)")
     dd = np.linalg.norm(np.array(starts)[:, None] - np.array(starts)[None], axis=-1) + np.eye(len(starts)) * 1e9
     if (dd < 2 * config.robot.radius).any():
         i, j = np.argwhere(dd < 2 * config.robot.radius)[0]
         raise ScenarioError(f"{source}: agents[{i}] and agents[{j}] start overlapping")
     key = jax.random.PRNGKey(0) if key is None else key
-    world_a = dataclasses.replace(world, arena=tuple(float(a) for a in arena))
+    world_a = dataclasses.replace(world, arena=arena)
     pool, pool_valid = sample_pool(key, obs, world_a, config.robot.radius)
     return Scene(obstacles=obs, start_pos=starts_a, start_yaw=jnp.asarray(np.array(syaw, np.float32)),
-                 goal=jnp.asarray(np.array(goals, np.float32)), pool=pool, pool_valid=pool_valid,
-                 ok=jnp.asarray(True))
+                 goal=goals_a, pool=pool, pool_valid=pool_valid, ok=jnp.asarray(True))
 
 
-def load_scene(path: str | Path, config: Config) -> Scene:
-    """Load a JSON scenario file (see the README for the form)."""
+def _read_json(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"scenario file {str(path)!r} does not exist")
     try:
-        d = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ScenarioError(f"{path}: not valid JSON ({e})") from None
-    return scene_from_dict(d, config, source=str(path))
+
+
+def load_scene(path: str | Path, config: Config) -> Scene:
+    """Load a JSON scenario file (see the README for the form)."""
+    return scene_from_dict(_read_json(path), config, source=str(path))
+
+
+def load_scenario(path: str | Path, config: Config) -> tuple[Scene, Config]:
+    """A scenario file's scene and ``config`` with the file's world: its ``arena`` (when given)
+    and its number of agents. Raises ScenarioError naming the file for anything unusable."""
+    d = _read_json(path)
+    scene = scene_from_dict(d, config, source=str(path))
+    world = dataclasses.replace(config.world, arena=_arena(d, config, str(path)),
+                                num_agents=int(scene.start_pos.shape[0]))
+    try:
+        cfg = dataclasses.replace(config, world=world).validate()
+    except ValueError as e:
+        raise ScenarioError(f"{path}: {e}") from None
+    return scene, cfg
 
 
 def scene_to_dict(scene: Scene, config: Config) -> dict[str, Any]:
+    """The JSON form of ``scene``; its arena is the config's, widened where starts or goals lie
+    outside it (the ``circle`` layout puts the robots outside the obstacles' square)."""
     obs = jax.tree.map(np.asarray, scene.obstacles)
-    out = {"arena": [float(a) for a in config.world.arena], "obstacles": [], "agents": []}
+    pts = np.abs(np.concatenate([np.asarray(scene.start_pos), np.asarray(scene.goal)]).astype(np.float64))
+    arena = [max(float(a), 2.0 * float(m)) for a, m in zip(config.world.arena, pts.max(0))]
+    out = {"arena": arena, "obstacles": [], "agents": []}
     for i in range(len(obs.shape)):
         if obs.valid[i] and obs.shape[i] < len(SHAPES):
             out["obstacles"].append({"shape": SHAPES[int(obs.shape[i])], "x": float(obs.pos[i, 0]),

@@ -416,12 +416,11 @@ def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = 
         raise EvalError(f"surrogate_dynamics {surrogate_dynamics!r} is invalid; allowed: default, calibrated")
     cfg = eval_config(protocol, policy.config, max_steps)
     if scenario is not None:
-        from lstp_jax.scenario import ScenarioError, load_scene
+        from lstp_jax.scenario import ScenarioError, load_scenario
         try:
-            sc0 = load_scene(scenario, cfg)
+            _, cfg = load_scenario(scenario, cfg)  # the file's arena and number of agents
         except ScenarioError as e:
             raise EvalError(str(e)) from None
-        cfg = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, num_agents=int(sc0.start_pos.shape[0])))
     a = cfg.world.num_agents
     if episodes is None:
         episodes = 1 if scenario is not None else max(1, DEFAULT_TRIALS // a)
@@ -522,9 +521,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         policy = load_policy(args.checkpoint)
         if args.scenario is not None:  # validate the file before any work
-            from lstp_jax.scenario import ScenarioError, load_scene
+            from lstp_jax.scenario import ScenarioError, load_scenario
             try:
-                load_scene(args.scenario, eval_config(args.protocol, policy.config, args.max_steps))
+                load_scenario(args.scenario, eval_config(args.protocol, policy.config, args.max_steps))
             except ScenarioError as e:
                 raise EvalError(str(e)) from None
         if args.surrogate_dynamics == "calibrated":

@@ -176,7 +176,8 @@ def test_surrogate_rollout_is_navenv():
     from lstp_jax.env import NavEnv
     cfg = preset("single-5").without_noise()
     cfg = cfg.override(episode={"max_steps": 10_000}).eval_mode()
-    scene = scene_from_dict({"obstacles": [], "agents": [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [900.0, 0.0]}]}, cfg)
+    scene = scene_from_dict({"arena": [1800.0, 1800.0], "obstacles": [],
+                             "agents": [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [900.0, 0.0]}]}, cfg)
     env = NavEnv(cfg, scene)
     cmds = fidelity.random_commands(1.0, cfg.robot.dt, np.random.default_rng(1))
     state, _ = env.reset_to(jax.random.PRNGKey(0), scene)

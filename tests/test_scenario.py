@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lstp_jax.config import preset
-from lstp_jax.scenario import (ScenarioError, load_scene, sample_scene, sample_scene_checked,
+from lstp_jax.scenario import (ScenarioError, load_scenario, load_scene, sample_scene, sample_scene_checked,
                                save_scene, scene_to_dict)
 
 
@@ -107,7 +107,19 @@ GOOD = {"arena": [8, 8], "obstacles": [{"shape": "cube", "x": 2.0, "y": 0.0, "ya
     (lambda d: d["obstacles"][0].update(shape="pyramid"), r"obstacles\[0\]: unknown shape 'pyramid'"),
     (lambda d: d["agents"][0].update(x=2.0), r"agents\[0\] starts inside an obstacle"),
     (lambda d: d["agents"][0].update(goal=[1.0]), r"agents\[0\]: 'goal' must be"),
-    (lambda d: d["agents"][0].update(y="zero"), r"agents\[0\]: 'y' must be a finite number"),
+    (lambda d: d["agents"][0].update(y="zero"), r"agents\[0\]\.y = \"zero\" is not a finite number"),
+    # issue 16: nothing that makes an obstacle invisible or a robot unreachable is accepted
+    (lambda d: d["obstacles"][0].update(yaw=float("nan")), r"obstacles\[0\]\.yaw = NaN is not a finite number"),
+    (lambda d: d["obstacles"][0].update(yaw="0.3"), r"obstacles\[0\]\.yaw = \"0.3\" is not a finite number"),
+    (lambda d: d["obstacles"][0].update(x=True), r"obstacles\[0\]\.x = true is not a finite number"),
+    (lambda d: d["agents"][0].update(yaw=float("-inf")), r"agents\[0\]\.yaw = -Infinity is not a finite number"),
+    (lambda d: d["agents"][0].update(goal=[float("nan"), 1.0]), r"agents\[0\]\.goal\[0\] = NaN is not a finite"),
+    (lambda d: d.update(arena=[float("inf"), 8]), r"arena\[0\] = Infinity is not a finite number"),
+    (lambda d: d.update(arena=[0, 8]), r"arena\[0\] = 0 must be > 0"),
+    (lambda d: d.update(arena="8x8"), r"arena = \"8x8\" must be \[width, height\]"),
+    (lambda d: d["agents"][0].update(x=-4.5), r"agents\[0\]\.x = -4.5 is outside the arena \[-4, 4\]"),
+    (lambda d: d["agents"][0].update(goal=[3.5, 7.0]), r"agents\[0\]\.goal\[1\] = 7 is outside the arena"),
+    (lambda d: d["agents"][0].update(goal=[2.1, 0.1]), r"agents\[0\] has its goal inside an obstacle"),
 ])
 def test_malformed_files_name_file_and_entry(tmp_path, mutate, msg):
     cfg = preset("single-5")
@@ -130,3 +142,37 @@ def test_missing_and_invalid_json(tmp_path):
         load_scene(p, cfg)
     p.write_text(json.dumps(GOOD))
     assert load_scene(p, cfg).start_pos.shape == (1, 2)
+
+
+def test_scenario_world_is_the_files(tmp_path):
+    """load_scenario / NavEnv.from_scenario take the file's arena and agent count: 60 robots in
+    20 x 20 m do not fit the preset's 8 x 8 m packing bound, and need not (issue 16)."""
+    from lstp_jax.env import NavEnv
+    cfg = preset("single-30")
+    agents = [{"x": -9.0 + 1.5 * i, "y": -9.0 + 3.0 * j, "goal": [9.0 - 1.5 * i, -9.0 + 3.0 * j + 1.5]}
+              for i in range(12) for j in range(5)]
+    p = tmp_path / "many.json"
+    p.write_text(json.dumps({"arena": [20, 20], "obstacles": [], "agents": agents}))
+    scene, c = load_scenario(p, cfg)
+    assert c.world.arena == (20.0, 20.0) and c.world.num_agents == 60 and scene.start_pos.shape == (60, 2)
+    env = NavEnv.from_scenario(p, cfg)
+    assert env.config == c
+    NavEnv(env.config)  # what the evaluator builds from it: validates
+    # a file whose robots overflow its own arena's packing bound is refused naming the file
+    p.write_text(json.dumps({"arena": [3, 3], "obstacles": [],
+                             "agents": [{"x": -1.2 + 0.4 * i, "y": -1.2 + 0.4 * j, "goal": [0.0, 0.0]}
+                                        for i in range(7) for j in range(7)]}))
+    with pytest.raises(ScenarioError, match=r"many.json: .*world.num_agents"):
+        load_scenario(p, cfg)
+
+
+def test_circle_layout_scene_round_trips(tmp_path):
+    """A saved circle-layout scene (robots outside the obstacles' square) loads back: its
+    arena is widened to hold the starts and goals."""
+    cfg = preset("orig-multi-10")
+    scene = sample_scene_checked(jax.random.PRNGKey(1), cfg)
+    path = save_scene(scene, tmp_path / "c.json", cfg)
+    arena = json.loads(path.read_text())["arena"]
+    assert max(arena) >= 2 * 17.0 - 1e-3 and min(arena) > 20.0
+    back, c = load_scenario(path, cfg)
+    np.testing.assert_allclose(back.start_pos, scene.start_pos, atol=1e-6)
