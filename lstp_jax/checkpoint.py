@@ -84,6 +84,30 @@ def save(run_dir: str | Path, update: int, params: Any, runner: Any, meta: dict,
     return final
 
 
+def clean_partial(run_dir: str | Path) -> list[Path]:
+    """Delete the ``checkpoints/.tmp-*`` folders of saves that were interrupted (their process,
+    named by the folder's pid suffix, is gone); returns the folders removed."""
+    root = Path(run_dir) / "checkpoints"
+    gone = []
+    for tmp in sorted(root.glob(".tmp-*")) if root.is_dir() else []:
+        pid = tmp.name.rsplit("-", 1)[-1]
+        if pid.isdigit() and int(pid) != os.getpid() and _alive(int(pid)):
+            continue  # another process may be saving right now
+        shutil.rmtree(tmp, ignore_errors=True)
+        gone.append(tmp)
+    return gone
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
 def _json_default(o):
     if isinstance(o, (np.integer,)):
         return int(o)

@@ -5,6 +5,15 @@ on ``single-5`` at a 15 Hz control rate that visibly learns (the success rate of
 agent-episodes climbs from ~0.2 to ~0.8 in ~60k agent-steps) and saves a checkpoint to
 ``runs/default``. Every flag's default otherwise is the spec's (60 Hz, 2500-step episodes). ``--help`` lists every field with its default.
 
+A run folder holds one run. A fresh start (no ``--resume``) into a folder that already holds run
+files (``config.json``, ``metrics.csv``, ``checkpoints/``, ...) is refused with a one-line error
+naming ``--resume`` and ``--overwrite``; ``--overwrite`` deletes those run files first (other files
+in the folder are left alone). So running the no-argument default twice refuses the second time;
+``python -m lstp_jax.train --overwrite`` (no other flag) runs the embedded default again over
+``runs/default``. ``--resume`` of a run that already reached ``--total-steps`` says so and saves
+nothing; a partial checkpoint left by a kill during a save (``checkpoints/.tmp-*``) is removed
+when the run is resumed.
+
 Brax-style functional core: ``train(config, progress_fn=None) -> run folder``; the command
 is a thin wrapper that parses a ``TrainConfig`` with tyro.
 """
@@ -17,6 +26,7 @@ import math
 import os
 import platform
 import shlex
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -80,6 +90,9 @@ class TrainConfig:
     """run folder (config, metrics.csv, tb/, checkpoints/)"""
     resume: Optional[str] = None
     """continue the run in this folder after a stop (same steps, optimiser, stage and RNG)"""
+    overwrite: bool = False
+    """start afresh in an --out folder that already holds a run: delete its run files first
+    (config.json, metrics.csv, command.txt, curriculum.log, checkpoints/, tb/)"""
     chunk_updates: int = 1
     """PPO updates per compiled chunk (the Python loop logs between chunks)"""
     checkpoint_every: int = 10
@@ -203,18 +216,37 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
                                  f"the run's {getattr(saved, k)!r}; only schedule fields (total steps, curriculum "
                                  f"thresholds, checkpointing, logging) may change on resume")
     cfg = cfg.validate()
+    if cfg.resume and cfg.overwrite:
+        raise ValueError(f"--resume {cfg.resume} and --overwrite exclude each other: --resume continues the run, "
+                         f"--overwrite deletes it")
     run = Path(cfg.out if not cfg.resume else cfg.resume)
-    run.mkdir(parents=True, exist_ok=True)
+    if run.exists() and not run.is_dir():
+        raise ValueError(f"--out {run}: is a file, not a folder; choose another --out")
+    found = [] if cfg.resume else run_files(run)
+    if found and not cfg.overwrite:
+        raise RunExistsError(
+            f"--out {run}: already holds a run ({', '.join(found)}); continue it with --resume {run}, "
+            f"start it over with --overwrite (deletes those run files), or choose another --out")
     devices = _devices(cfg)
 
     stage_idx = cfg.stages.index(cfg.preset)
     stage = _Stage(cfg, cfg.stages[stage_idx])
+    warm = None if cfg.resume else _warm_start_policy(cfg, stage)  # read before the folder is cleared
+    for name in found:  # --overwrite
+        shutil.rmtree(run / name) if (run / name).is_dir() else (run / name).unlink()
+    run.mkdir(parents=True, exist_ok=True)
     key = jax.random.PRNGKey(cfg.seed)
     history: list[tuple[float, float]] = []  # (arrived, episodes) per update of the current stage
     update, agent_steps, stage_updates, wall0 = 0, 0, 0, 0.0
     if cfg.resume:
+        for tmp in ckpt_mod.clean_partial(run):
+            print(f"removed {tmp}: a partial checkpoint left by an interrupted save", flush=True)
         ck = ckpt_mod.latest(run)
         meta = ckpt_mod.read_meta(ck)
+        if meta["agent_steps"] >= cfg.total_steps:
+            print(f"nothing to do: the run is at {meta['agent_steps']} agent-steps (--total-steps "
+                  f"{cfg.total_steps}); raise --total-steps to train on", flush=True)
+            return run
         stage_idx = meta["stage_index"]
         stage = _Stage(cfg, cfg.stages[stage_idx])
         target = stage.trainer.init(jax.random.PRNGKey(0))
@@ -225,7 +257,10 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
         _truncate_csv(run / "metrics.csv", update)
         print(f"resumed {run} at update {update} ({agent_steps} agent-steps, stage {stage.name})", flush=True)
     else:
-        runner = stage.trainer.init(jax.random.fold_in(key, stage_idx), params=warm_start_params(cfg, stage, run))
+        if warm is not None:
+            _note_warm_start(run, warm)
+        runner = stage.trainer.init(jax.random.fold_in(key, stage_idx),
+                                    params=None if warm is None else jax.tree.map(jnp.asarray, warm.params))
         if cfg.init_log_std != 0.0:
             runner = runner.replace(params=with_log_std(runner.params, cfg.init_log_std))
         (run / "config.json").write_text(json.dumps(
@@ -262,6 +297,7 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
 
     t_start = time.time()
     csv_path = run / "metrics.csv"
+    saved = None
     try:
         while agent_steps < cfg.total_steps:
             t0 = time.time()
@@ -319,29 +355,55 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
                 if bar is not None:
                     bar.set_description(stage.name)
             if update % cfg.checkpoint_every == 0 or agent_steps >= cfg.total_steps:
-                ckpt_mod.save(run, update, runner.params, runner, meta_now(), keep=cfg.keep_checkpoints)
+                saved = ckpt_mod.save(run, update, runner.params, runner, meta_now(), keep=cfg.keep_checkpoints)
     finally:
         if bar is not None:
             bar.close()
         if tb is not None:
             tb.close()
+    if saved is not None:
+        print(f"saved {saved}", flush=True)
     return run
+
+
+RUN_FILES = ("config.json", "metrics.csv", "command.txt", "curriculum.log", "checkpoints", "tb")
+"""What ``train`` writes into a run folder (and ``--overwrite`` deletes)."""
+
+
+class RunExistsError(ValueError):
+    """A fresh training run into a folder that already holds one."""
+
+
+def run_files(run: str | Path) -> list[str]:
+    """The ``RUN_FILES`` present in ``run`` (empty for a new or empty folder)."""
+    return [n for n in RUN_FILES if (Path(run) / n).exists()]
 
 
 def warm_start_params(cfg: TrainConfig, stage: "_Stage", run: Path | None = None):
     """The parameters of ``--init-params`` (None without it), checked against this run's network;
     the checkpoint used is noted in the run's ``curriculum.log``."""
+    pol = _warm_start_policy(cfg, stage)
+    if pol is None:
+        return None
+    if run is not None:
+        _note_warm_start(run, pol)
+    return jax.tree.map(jnp.asarray, pol.params)
+
+
+def _warm_start_policy(cfg: TrainConfig, stage: "_Stage"):
     if not cfg.init_params:
         return None
     pol = ckpt_mod.load(cfg.init_params)
-    if run is not None:
-        with open(run / "curriculum.log", "a") as f:
-            f.write(f"warm start from {pol.path} (update {pol.meta.get('update')}, "
-                    f"{pol.meta.get('agent_steps')} agent-steps, stage {pol.meta.get('stage')})\n")
     if pol.policy != cfg.policy or dict(pol.net_kwargs) != dict(stage.net_kwargs):
         raise ValueError(f"--init-params {cfg.init_params!r}: its network ({pol.policy}, {pol.net_kwargs}) differs "
                          f"from this run's ({cfg.policy}, {stage.net_kwargs})")
-    return jax.tree.map(jnp.asarray, pol.params)
+    return pol
+
+
+def _note_warm_start(run: Path, pol) -> None:
+    with open(run / "curriculum.log", "a") as f:
+        f.write(f"warm start from {pol.path} (update {pol.meta.get('update')}, "
+                f"{pol.meta.get('agent_steps')} agent-steps, stage {pol.meta.get('stage')})\n")
 
 
 def with_log_std(params, value: float):
@@ -358,7 +420,8 @@ def load_saved_config(run: str | Path) -> TrainConfig:
     p = Path(run) / "config.json"
     if not p.is_file():
         raise FileNotFoundError(f"--resume {str(run)!r}: no config.json there (not a run folder)")
-    return dataclasses.replace(TrainConfig.from_dict(json.loads(p.read_text())["train"]), resume=str(run))
+    return dataclasses.replace(TrainConfig.from_dict(json.loads(p.read_text())["train"]), resume=str(run),
+                               overwrite=False)
 
 
 def metrics_rows(path: Path, update: int) -> list[dict]:
@@ -393,10 +456,10 @@ the same 41.7 s episode limit as SPEC's 2500 steps at 60 Hz; a few minutes on a 
 def main(argv: list[str] | None = None) -> None:
     import tyro
     argv = sys.argv[1:] if argv is None else argv
-    if not argv:
+    if not [a for a in argv if a != "--overwrite"]:
         print("no arguments: running the embedded default (LSTP-Net, single-5, 15 Hz, "
               f"{DEMO['total_steps']:,} agent-steps) into runs/default", flush=True)
-        cfg = dataclasses.replace(TrainConfig(), **DEMO)
+        cfg = dataclasses.replace(TrainConfig(), **DEMO, overwrite="--overwrite" in argv)
     else:
         cfg = tyro.cli(TrainConfig, args=argv, description=__doc__.split("\n\n")[0])
     if cfg.resume:
@@ -408,11 +471,18 @@ def main(argv: list[str] | None = None) -> None:
             raise SystemExit(2)
         cfg = tyro.cli(TrainConfig, args=argv, default=saved, description=__doc__.split("\n\n")[0])
     try:
-        run = train(cfg, command=" ".join(shlex.quote(a) for a in ["python", "-m", "lstp_jax.train"] + argv))
+        train(cfg, command=" ".join(shlex.quote(a) for a in ["python", "-m", "lstp_jax.train"] + argv))
+    except RunExistsError as e:
+        if not argv:  # the README's first command, run a second time
+            e = (f"{cfg.out} already holds a run (a previous `python -m lstp_jax.train`); evaluate it with "
+                 f"`python -m lstp_jax.evaluate {cfg.out}`, continue it with `python -m lstp_jax.train --resume "
+                 f"{cfg.out}`, or run the default again from scratch with `python -m lstp_jax.train --overwrite` "
+                 f"(deletes its run files)")
+        print(f"error: {e}", file=sys.stderr)
+        raise SystemExit(2)
     except (ValueError, FileNotFoundError, ckpt_mod.CheckpointError, FloatingPointError) as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2)
-    print(f"saved {ckpt_mod.latest(run)}")
 
 
 if __name__ == "__main__":

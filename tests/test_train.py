@@ -184,3 +184,102 @@ def test_ship_a_selected_checkpoint_with_its_lineage(tmp_path):
         ship(warm, tmp_path / "ship2", update=99)
     newest = ship(warm, tmp_path / "ship3")
     assert checkpoint.load(newest).meta["update"] == 3 and "went on" not in (newest / "TRAINING.md").read_text()
+
+
+# -- issue 16: a run folder holds one run; nothing lost, nothing silent --------------------------
+
+TINY_FLAGS = ["--preset", "single-5", "--no-curriculum", "--net-hidden", "8", "--num-envs", "2", "--max-steps", "30",
+              "--checkpoint-every", "1", "--ppo.rollout-len", "8", "--ppo.minibatches", "2", "--ppo.epochs", "1",
+              "--no-progress", "--no-tensorboard", "--total-steps", "16"]
+
+
+def _snapshot(folder):
+    """{relative path: (size, mtime_ns, sha256)} of every file under ``folder``."""
+    import hashlib
+    from pathlib import Path
+    return {str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns, hashlib.sha256(p.read_bytes()).hexdigest())
+            for p in sorted(Path(folder).rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """A finished 1-update run (16 agent-steps); tests copy it before changing anything."""
+    return train(TrainConfig(**TINY, total_steps=16, out=str(tmp_path_factory.mktemp("finished") / "r")))
+
+
+def _copy(run, dest):
+    import shutil
+    shutil.copytree(run, dest)
+    return dest
+
+
+def test_fresh_run_into_a_run_folder_is_refused_then_overwrite_starts_over(finished_run, tmp_path, capsys):
+    from lstp_jax.train import RunExistsError
+    run = _copy(finished_run, tmp_path / "r")
+    (run / "notes.txt").write_text("mine")
+    before = _snapshot(run)
+    with pytest.raises(RunExistsError):
+        train(TrainConfig(**TINY, total_steps=32, seed=1, out=str(run)))
+    with pytest.raises(SystemExit) as e:
+        main(TINY_FLAGS + ["--seed", "1", "--out", str(run)])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and len(err.strip().splitlines()) == 1
+    assert str(run) in err and "--resume" in err and "--overwrite" in err and "Traceback" not in err
+    assert _snapshot(run) == before
+    # --resume and --overwrite together: refused, nothing touched
+    with pytest.raises(SystemExit) as e:
+        main(["--resume", str(run), "--overwrite"])
+    assert e.value.code == 2 and "exclude each other" in capsys.readouterr().err
+    assert _snapshot(run) == before
+    # --overwrite: the old run's files are gone, the new run's alone remain (other files kept)
+    main(TINY_FLAGS + ["--seed", "1", "--out", str(run), "--overwrite"])
+    assert f"saved {run}" in capsys.readouterr().out.replace(str(run.absolute()), str(run))
+    assert (run / "notes.txt").read_text() == "mine"
+    assert [p.name for p in (run / "checkpoints").iterdir()] == ["step_000000001"]
+    assert json.loads((run / "config.json").read_text())["train"]["seed"] == 1
+    assert len((run / "metrics.csv").read_text().splitlines()) == 2
+    assert len((run / "command.txt").read_text().splitlines()) == 1
+    assert checkpoint.load(run).meta["train_config"]["seed"] == 1
+
+
+def test_the_default_command_twice_is_refused_naming_overwrite(tmp_path, monkeypatch, capsys):
+    """`python -m lstp_jax.train` (no arguments) into an existing runs/default refuses before any
+    work, naming the commands that evaluate, continue or redo it."""
+    import lstp_jax.train as tr
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs" / "default").mkdir(parents=True)
+    (tmp_path / "runs" / "default" / "config.json").write_text("{}")
+
+    def no_training(*a, **k):
+        raise AssertionError("a training stage was built: the folder was not checked first")
+
+    monkeypatch.setattr(tr, "_Stage", no_training)
+    with pytest.raises(SystemExit) as e:
+        main([])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and len(err.strip().splitlines()) == 1
+    assert "runs/default" in err and "python -m lstp_jax.train --overwrite" in err and "--resume" in err
+    assert (tmp_path / "runs" / "default" / "config.json").read_text() == "{}"
+    # with --overwrite alone it is the embedded default again (not the spec's defaults)
+    seen = {}
+
+    def record(cfg, **k):
+        seen["cfg"] = cfg
+        return tmp_path
+
+    monkeypatch.setattr(tr, "train", record)
+    main(["--overwrite"])
+    assert seen["cfg"].overwrite and seen["cfg"].control_hz == tr.DEMO["control_hz"]
+    assert seen["cfg"].total_steps == tr.DEMO["total_steps"] and seen["cfg"].out == "runs/default"
+
+
+def test_resume_of_a_finished_run_saves_nothing_and_cleans_a_partial_save(finished_run, tmp_path, capsys):
+    run = _copy(finished_run, tmp_path / "r")
+    orphan = run / "checkpoints" / ".tmp-step_000000002-999999999"  # a save killed half-way (no such pid)
+    (orphan / "params").mkdir(parents=True)
+    before = _snapshot(run)
+    main(["--resume", str(run)])
+    out = capsys.readouterr().out
+    assert "nothing to do: the run is at 16 agent-steps" in out and "saved" not in out
+    assert "removed" in out and not orphan.exists()
+    assert _snapshot(run) == {k: v for k, v in before.items() if not k.startswith("checkpoints/.tmp-")}
