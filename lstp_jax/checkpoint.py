@@ -11,11 +11,19 @@ A run folder looks like::
         step_000000123/      one complete checkpoint (update 123)
           params/            orbax: the policy parameters (a dict of arrays)
           runner/            orbax: the whole runner (optimiser, environments, RNG) for --resume
-          meta.json          step, stage, policy, network kwargs, env config, hash, ...
+          meta.json          step, stage, policy, network kwargs, env config, hash, checksums, ...
 
 A checkpoint is first written under ``checkpoints/.tmp-...`` and renamed into place only once
 complete, so a kill during a save never leaves a checkpoint that loads half.
 ``load(path)`` accepts a run folder (its newest checkpoint) or one checkpoint folder.
+
+Integrity: ``save`` records ``params_sha256`` and ``runner_sha256`` in ``meta.json``, sha256
+digests of the saved arrays' values (``tree_sha256``: every leaf's dtype, shape and bytes in
+tree order, so they do not depend on orbax's file layout). ``load`` and ``restore_runner``
+recompute them and refuse a checkpoint whose arrays differ (a flipped byte, a truncated or
+replaced file); ``load`` also refuses non-finite parameters. Checkpoints written before the
+checksums existed (the shipped ``checkpoints/*/``) have none: for them only the finiteness
+check applies.
 """
 from __future__ import annotations
 
@@ -70,9 +78,12 @@ def save(run_dir: str | Path, update: int, params: Any, runner: Any, meta: dict,
         shutil.rmtree(tmp)
     tmp.mkdir()
     ck = _checkpointer()
-    ck.save(tmp / "params", jax.device_get(params))
+    params, runner = jax.device_get((params, runner))
+    meta = {**meta, "params_sha256": tree_sha256(params)}
+    ck.save(tmp / "params", params)
     if runner is not None:
-        ck.save(tmp / "runner", jax.device_get(runner))
+        meta["runner_sha256"] = tree_sha256(runner)
+        ck.save(tmp / "runner", runner)
     ck.wait_until_finished()
     (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True, default=_json_default))
     if final.exists():
@@ -82,6 +93,41 @@ def save(run_dir: str | Path, update: int, params: Any, runner: Any, meta: dict,
     for old in done[:-keep] if keep else []:
         shutil.rmtree(old, ignore_errors=True)
     return final
+
+
+def _leaf_array(x) -> np.ndarray:
+    if jax.dtypes.issubdtype(getattr(x, "dtype", np.float32), jax.dtypes.prng_key):
+        x = jax.random.key_data(x)
+    return np.ascontiguousarray(np.asarray(x))
+
+
+def tree_sha256(tree: Any) -> str:
+    """sha256 (hex) of a pytree's array values: each leaf's dtype, shape and bytes, in tree order."""
+    h = hashlib.sha256()
+    for leaf in jax.tree.leaves(tree):
+        a = _leaf_array(leaf)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _check_sum(ckpt: Path, meta: dict, key: str, tree: Any, what: str) -> None:
+    want = meta.get(key)
+    if want is not None and tree_sha256(tree) != want:
+        raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: {what}/ does not match the checksum recorded "
+                              f"when it was saved (meta.json {key}): its files were changed or damaged; use "
+                              f"another checkpoint (an earlier checkpoints/step_*) or retrain")
+
+
+def check_finite(ckpt: Path, params: Any) -> None:
+    """Raise CheckpointError naming the first parameter with non-finite values."""
+    for path, leaf in jax.tree_util.tree_leaves_with_path(params):
+        a = _leaf_array(leaf)
+        if a.dtype.kind in "fc" and not np.isfinite(a).all():
+            name = "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in path)
+            raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: parameter {name} has "
+                                  f"{int(a.size - np.isfinite(a).sum())} non-finite value(s) of {a.size}; "
+                                  f"use another checkpoint (an earlier checkpoints/step_*) or retrain")
 
 
 def clean_partial(run_dir: str | Path) -> list[Path]:
@@ -161,6 +207,8 @@ def load(path: str | Path) -> LoadedPolicy:
     except (ValueError, TypeError) as e:
         raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: bad env_config ({e})") from None
     params = jax.tree.map(np.asarray, params)
+    _check_sum(ckpt, meta, "params_sha256", params, "params")
+    check_finite(ckpt, params)
     return LoadedPolicy(policy=meta["policy"], params=params, config=config, meta=meta,
                         net_kwargs=dict(meta["net_kwargs"]), path=ckpt)
 
@@ -171,7 +219,7 @@ def restore_runner(ckpt: Path, target: Any) -> Any:
         raise CheckpointError(f"checkpoint {str(ckpt)!r} has no runner/ state to resume from")
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), target)
     try:
-        return _checkpointer().restore(ckpt.absolute() / "runner", abstract)
+        runner = _checkpointer().restore(ckpt.absolute() / "runner", abstract)
     except Exception as e:
         msg = str(e)
         msg = msg if len(msg) <= 300 else msg[:300] + " ..."
@@ -179,3 +227,5 @@ def restore_runner(ckpt: Path, target: Any) -> Any:
                               f"configuration or code version ({type(e).__name__}: {msg}); its policy "
                               f"parameters still load (lstp_jax.checkpoint.load, or --init-params to "
                               f"continue training from them)") from None
+    _check_sum(ckpt, read_meta(ckpt), "runner_sha256", jax.device_get(runner), "runner")
+    return runner

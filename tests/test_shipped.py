@@ -23,7 +23,8 @@ def test_shipped_checkpoint_loads_and_exports(name, tmp_path, capsys):
     folder = ROOT / name
     for f in ("TRAINING.md", "config.json", "metrics.csv", "command.txt", "meta.json"):
         assert (folder / f).is_file(), f"{folder / f} missing"
-    pol = checkpoint.load(folder)
+    pol = checkpoint.load(folder)  # no checksum recorded (saved before issue 16): only the finiteness check
+    assert "params_sha256" not in pol.meta
     policy, reward = SHIPPED[name]
     assert pol.policy == policy and pol.meta["train_config"]["reward"] == reward
     assert pol.config.reward.obstacle_reward == reward
