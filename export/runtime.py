@@ -50,7 +50,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["Policy", "Navigator", "scan_to_frame", "goal_features", "wrap_angle", "FORMAT"]
+__all__ = ["Policy", "Navigator", "scan_to_frame", "clean_ranges", "goal_features", "wrap_angle", "FORMAT"]
 
 FORMAT = "lstp-jax-policy"
 FORMAT_VERSION = 1
@@ -95,14 +95,22 @@ class Policy:
         self.goal_clip = float(spec["goal_clip"])
         self.v_max = float(spec["action"]["v_max"])
         self.w_max = float(spec["action"]["w_max"])
+        for name, v in (("lidar.max_range", self.max_range), ("lidar.fov", self.fov), ("goal_clip", self.goal_clip),
+                        ("action.v_max", self.v_max), ("action.w_max", self.w_max)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"policy.json: {name} = {v} must be a finite number > 0")
         self.v_limit = self.v_max if v_limit is None else float(v_limit)
         self.w_limit = self.w_max if w_limit is None else float(w_limit)
-        if not (self.v_limit > 0 and self.w_limit > 0):
-            raise ValueError(f"platform limits must be > 0, got v_limit={v_limit}, w_limit={w_limit}")
+        if not all(math.isfinite(v) and v > 0 for v in (self.v_limit, self.w_limit)):
+            raise ValueError(f"platform limits must be finite numbers > 0, got v_limit={v_limit}, w_limit={w_limit}")
         self._v_out = np.float32(self.v_limit * 0.5)  # v = v_limit (tanh(a0) + 1) / 2
         self._w_out = np.float32(self.w_limit)
         self._vel_in = np.array([self.v_max / self.v_limit, self.w_max / self.w_limit], np.float32)
         w = {k: np.asarray(v, np.float32) for k, v in weights.items()}
+        for k, v in w.items():
+            if not np.isfinite(v).all():
+                raise ValueError(f"weights.npz: {k} has {int(v.size - np.isfinite(v).sum())} non-finite value(s); "
+                                 f"re-export the policy from a good checkpoint")
         norm = spec["normalisation"]
         self._scan_scale = 1.0 / float(norm["max_range"])
         self._state_scale = np.array([1.0 / float(norm["goal_distance"]), 1.0 / float(norm["goal_heading"]),
@@ -120,11 +128,28 @@ class Policy:
     @classmethod
     def load(cls, directory: str | Path, v_limit: float | None = None,
              w_limit: float | None = None) -> "Policy":
-        """Read ``DIR/policy.json`` and ``DIR/weights.npz``; optional platform limits."""
+        """Read ``DIR/policy.json`` and ``DIR/weights.npz``; optional platform limits.
+
+        Raises FileNotFoundError / ValueError naming the file for a missing, unreadable or
+        non-finite export (weights or limits)."""
         d = Path(directory)
-        spec = json.loads((d / "policy.json").read_text())
-        with np.load(d / spec.get("weights", {}).get("file", "weights.npz")) as z:
-            weights = {k: z[k] for k in z.files}
+        if not (d / "policy.json").is_file():
+            raise FileNotFoundError(f"{d / 'policy.json'}: no such file (export a checkpoint with "
+                                    f"`python -m export CKPT --out {d}`)")
+        try:
+            spec = json.loads((d / "policy.json").read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ValueError(f"{d / 'policy.json'}: not valid JSON ({e})") from None
+        if not isinstance(spec, dict):
+            raise ValueError(f"{d / 'policy.json'}: not an exported lstp-jax policy")
+        wf = d / spec.get("weights", {}).get("file", "weights.npz")
+        try:
+            with np.load(wf) as z:
+                weights = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise FileNotFoundError(f"{wf}: no such file") from None
+        except Exception as e:  # a damaged zip / npy member
+            raise ValueError(f"{wf}: unreadable ({type(e).__name__}: {e})") from None
         return cls(spec, weights, v_limit=v_limit, w_limit=w_limit)
 
     # -- building (fold, fuse, pre-multiply; float64 products rounded once to float32) -------
@@ -325,7 +350,7 @@ class Policy:
 
     # -- public API --------------------------------------------------------------------------
     def _prepare(self, frames, goal, vel):
-        frames = np.asarray(frames, np.float32)
+        frames = clean_ranges(frames, self.max_range)
         single = frames.ndim == 2
         if single:
             frames = frames[None]
@@ -338,6 +363,10 @@ class Policy:
         if goal.shape != (B, 2) or vel.shape != (B, 2):
             raise ValueError(f"goal and vel must be ({B}, 2) (or (2,) for one frame stack); "
                              f"got {goal.shape}, {vel.shape}")
+        for name, x in (("goal", goal), ("vel", vel)):
+            if not np.isfinite(x).all():
+                raise ValueError(f"{name} has non-finite values ({x.tolist() if x.size <= 8 else 'batch'}); "
+                                 f"pass the measured values")
         state = np.empty((B, 4), np.float32)
         state[:, :2] = goal
         np.multiply(vel, self._vel_in, out=state[:, 2:])
@@ -353,9 +382,12 @@ class Policy:
     def act(self, frames, goal, vel):
         """Deterministic command (v, w) for frame stack(s), goal [d, psi] and measured [v, w].
 
-        frames: (F, N) or (B, F, N) metres, oldest frame first; goal: [distance, heading]
+        frames: (F, N) or (B, F, N) metres, oldest frame first; beams without a return (NaN,
+        +-inf, negative) count as ``max_range`` and the rest are clipped to [0, max_range]
+        (``clean_ranges``, as the LaserScan adapter does); goal: [distance, heading]
         (clipped/wrapped as ``goal_features`` does); vel: measured [v, w] of the platform.
-        Returns floats for a single input, (B,) arrays for a batch.
+        Returns floats for a single input, (B,) arrays for a batch; a non-finite goal or vel
+        raises ValueError.
         """
         frames, state, single = self._prepare(frames, goal, vel)
         t = np.tanh(self._forward(frames, state))
@@ -364,10 +396,10 @@ class Policy:
         if single:
             v, w = float(v), float(w)
             if not (math.isfinite(v) and math.isfinite(w)):
-                raise ValueError("non-finite command: check the inputs (NaN/inf in frames, goal or vel?)")
+                raise ValueError("non-finite command from finite inputs: check the exported weights")
             return v, w
         if not (np.isfinite(v).all() and np.isfinite(w).all()):
-            raise ValueError("non-finite command: check the inputs (NaN/inf in frames, goal or vel?)")
+            raise ValueError("non-finite command from finite inputs: check the exported weights")
         return v, w
 
     __call__ = act
@@ -532,6 +564,18 @@ def _scan_plan(n: int, angle_min: float, angle_increment: float, beams: int, fov
     return plan
 
 
+def clean_ranges(ranges, max_range: float, range_min: float = 0.0, range_max: float = math.inf) -> np.ndarray:
+    """Ranges as the policy was trained on them (float32, same shape): a reading that is no
+    return -- NaN, +-inf, negative, below ``range_min`` or above ``range_max`` -- counts as
+    ``max_range``; the rest are clipped to [0, max_range]. Used by ``Policy.act`` on its
+    frames and by ``scan_to_frame`` on the raw LaserScan readings."""
+    r = np.asarray(ranges, np.float32)
+    mr = np.float32(max_range)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(r) | (r < 0) | (r < range_min) | (r > range_max)
+    return np.clip(np.where(bad, mr, r), np.float32(0.0), mr)
+
+
 def scan_to_frame(ranges, angle_min: float, angle_increment: float, range_min: float,
                   range_max: float, beams: int = 130, fov: float = math.pi, max_range: float = 4.0,
                   angle_offset: float = 0.0) -> np.ndarray:
@@ -547,18 +591,15 @@ def scan_to_frame(ranges, angle_min: float, angle_increment: float, range_min: f
     spacing), the conservative choice that keeps thin obstacles visible; if the interval holds
     no reading (scanner sparser than the trained beams) it takes the *nearest* reading (the
     smaller of two equally near ones).
-    Readings that are inf, NaN, <= 0, < range_min or > range_max (no return) count as
-    ``max_range``; the result is clipped to [0, max_range]. A scan whose arc misses part of
+    Readings that are inf, NaN, negative, < range_min or > range_max (no return) count as
+    ``max_range``; the result is clipped to [0, max_range] (``clean_ranges``, shared with
+    ``Policy.act``). A scan whose arc misses part of
     the field of view (by more than half its increment) raises ValueError naming the angles.
     """
     r = np.asarray(ranges, np.float32).reshape(-1)
     plan = _scan_plan(int(r.size), float(angle_min) + float(angle_offset), float(angle_increment),
                       int(beams), float(fov))
-    mr = np.float32(max_range)
-    with np.errstate(invalid="ignore"):
-        bad = ~np.isfinite(r) | (r <= 0) | (r < range_min) | (r > range_max)
     ext = np.empty(r.size + 1, np.float32)
-    ext[:-1] = np.where(bad, mr, r)
+    ext[:-1] = clean_ranges(r, max_range, range_min, range_max)
     ext[-1] = np.inf
-    frame = ext[plan].min(axis=1)
-    return np.clip(frame, np.float32(0.0), mr)
+    return ext[plan].min(axis=1)

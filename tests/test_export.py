@@ -127,10 +127,60 @@ def test_act_validation(exported):
         pol.act(scans[:, :4], goal, vel)
     with pytest.raises(ValueError, match="goal and vel"):
         pol.act(scans, goal[:3], vel)
-    bad = scans.copy()
-    bad[0, 0, 0] = np.nan
-    with pytest.raises(ValueError, match="non-finite"):
-        pol.act(bad[0], goal[0], vel[0])
+    bad = goal.copy()
+    bad[0, 1] = np.nan
+    with pytest.raises(ValueError, match="goal has non-finite values"):
+        pol.act(scans[0], bad[0], vel[0])
+    with pytest.raises(ValueError, match="vel has non-finite values"):
+        pol.act(scans, goal, vel * np.inf)
+
+
+def test_act_cleans_beams_as_the_laserscan_adapter(exported):
+    """Issue 16: +-inf, NaN and negative beams count as max range, 1e6 m is clipped to it, in
+    act exactly as in scan_to_frame (one shared clean_ranges); one +inf beam no longer flips
+    the command."""
+    from export.runtime import clean_ranges
+    pol = Policy.load(exported["lstp"][1])
+    scans, goal, vel = _inputs(3, 4)
+    dirty = scans.copy()
+    dirty[:, -1, [0, 7, 20, 64, 100, 129]] = [np.inf, -np.inf, np.nan, -0.5, 1e6, 4.0 + 1e-3]
+    clean = scans.copy()
+    clean[:, -1, [0, 7, 20, 64, 100, 129]] = 4.0
+    np.testing.assert_array_equal(clean_ranges(dirty, 4.0), clean)
+    v, w = pol.act(dirty, goal, vel)
+    v0, w0 = pol.act(clean, goal, vel)
+    np.testing.assert_array_equal(v, v0)
+    np.testing.assert_array_equal(w, w0)
+    assert pol.act(dirty[0], goal[0], vel[0]) == pol.act(clean[0], goal[0], vel[0])
+    # the adapter: the same readings through a 360-beam LaserScan give the same frame values
+    raw = np.full(360, 2.0, np.float32)
+    raw[[0, 1, 2, 3, 4]] = [np.inf, -np.inf, np.nan, -0.5, 1e6]
+    np.testing.assert_array_equal(clean_ranges(raw, 4.0, 0.0, 1e9)[:5], 4.0)
+    assert np.all(scan_to_frame(raw, -math.pi, math.radians(1.0), 0.0, 1e9) <= 4.0)
+
+
+def test_policy_load_refuses_non_finite_limits_and_weights(exported, tmp_path):
+    import shutil
+    d = exported["linear"][1]
+    for bad in (dict(v_limit=math.inf), dict(w_limit=math.nan), dict(v_limit=-1.0)):
+        with pytest.raises(ValueError, match="platform limits must be finite numbers > 0"):
+            Policy.load(d, **bad)
+    e = tmp_path / "e"
+    shutil.copytree(d, e)
+    spec = json.loads((e / "policy.json").read_text())
+    spec["action"]["v_max"] = math.inf
+    (e / "policy.json").write_text(json.dumps(spec))
+    with pytest.raises(ValueError, match=r"policy.json: action.v_max = inf must be a finite number"):
+        Policy.load(e)
+    shutil.copy(d / "policy.json", e / "policy.json")
+    with np.load(d / "weights.npz") as z:
+        w = {k: z[k] for k in z.files}
+    w["actor/dense_2/bias"] = np.array([np.nan, 0.0], np.float32)
+    np.savez(e / "weights.npz", **w)
+    with pytest.raises(ValueError, match=r"weights.npz: actor/dense_2/bias has 1 non-finite"):
+        Policy.load(e)
+    with pytest.raises(FileNotFoundError, match=r"nowhere/policy.json: no such file"):
+        Policy.load(tmp_path / "nowhere")
 
 
 def test_flops_and_bytes(exported):
