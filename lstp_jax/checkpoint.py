@@ -95,6 +95,30 @@ def save(run_dir: str | Path, update: int, params: Any, runner: Any, meta: dict,
     return final
 
 
+def _short(e: Exception, n: int = 300) -> str:
+    """An exception's message on one line, cut to ``n`` characters."""
+    msg = " ".join(str(e).split())
+    return msg if len(msg) <= n else msg[:n] + " ..."
+
+
+def _quiet_closed_loop() -> None:
+    """After a failed orbax restore, tensorstore reads still in flight complete on a closed asyncio
+    loop and each prints a 'RuntimeError: Event loop is closed' traceback (via
+    ``sys.unraisablehook``). Drop exactly those; every other unraisable error still prints."""
+    import sys
+    if getattr(sys.unraisablehook, "lstp_quiet", False):
+        return
+    previous = sys.unraisablehook
+
+    def hook(u):
+        if isinstance(u.exc_value, RuntimeError) and str(u.exc_value) == "Event loop is closed":
+            return
+        previous(u)
+
+    hook.lstp_quiet = True
+    sys.unraisablehook = hook
+
+
 def _leaf_array(x) -> np.ndarray:
     if jax.dtypes.issubdtype(getattr(x, "dtype", np.float32), jax.dtypes.prng_key):
         x = jax.random.key_data(x)
@@ -201,7 +225,9 @@ def load(path: str | Path) -> LoadedPolicy:
     try:
         params = _checkpointer().restore(ckpt.absolute() / "params")
     except Exception as e:  # orbax raises several types for damaged files
-        raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: params do not load ({type(e).__name__}: {e})") from None
+        _quiet_closed_loop()
+        raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: params do not load ({type(e).__name__}: "
+                              f"{_short(e)})") from None
     try:
         config = Config.from_dict(meta["env_config"])
     except (ValueError, TypeError) as e:
@@ -221,10 +247,9 @@ def restore_runner(ckpt: Path, target: Any) -> Any:
     try:
         runner = _checkpointer().restore(ckpt.absolute() / "runner", abstract)
     except Exception as e:
-        msg = str(e)
-        msg = msg if len(msg) <= 300 else msg[:300] + " ..."
+        _quiet_closed_loop()
         raise CheckpointError(f"checkpoint {str(ckpt)!r}: runner state does not load into this "
-                              f"configuration or code version ({type(e).__name__}: {msg}); its policy "
+                              f"configuration or code version ({type(e).__name__}: {_short(e)}); its policy "
                               f"parameters still load (lstp_jax.checkpoint.load, or --init-params to "
                               f"continue training from them)") from None
     _check_sum(ckpt, read_meta(ckpt), "runner_sha256", jax.device_get(runner), "runner")

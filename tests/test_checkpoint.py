@@ -72,3 +72,32 @@ def test_checkpoint_without_checksum_loads(tmp_path):
     del meta["params_sha256"]
     (ck / "meta.json").write_text(json.dumps(meta))
     assert checkpoint.load(ck).policy == "linear"
+
+
+def test_damaged_orbax_files_give_one_line_and_no_event_loop_tracebacks(tmp_path, monkeypatch, capsys):
+    """A damaged OCDBT manifest: one short line naming the checkpoint; the 'Event loop is closed'
+    tracebacks that tensorstore's late callbacks print afterwards (via sys.unraisablehook) are
+    dropped, other unraisable errors are not."""
+    import sys
+    monkeypatch.setattr(sys, "unraisablehook", sys.__unraisablehook__)
+    ck = checkpoint.save(tmp_path / "run", 1, _params(), None, dict(META))
+    man = ck / "params" / "manifest.ocdbt"
+    b = bytearray(man.read_bytes())
+    b[len(b) // 3:len(b) // 3 + 64] = bytes(64)
+    man.write_bytes(bytes(b))
+    with pytest.raises(checkpoint.CheckpointError, match="params do not load") as e:
+        checkpoint.load(ck)
+    assert "\n" not in str(e.value) and len(str(e.value)) < 500 and str(ck) in str(e.value)
+
+    class Raises:  # its __del__ error reaches sys.unraisablehook, as tensorstore's late callbacks do
+        def __init__(self, msg):
+            self.msg = msg
+
+        def __del__(self):
+            raise RuntimeError(self.msg)
+
+    capsys.readouterr()
+    Raises("Event loop is closed")
+    assert capsys.readouterr().err == ""
+    Raises("something else")
+    assert "something else" in capsys.readouterr().err
