@@ -25,6 +25,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from . import dynamics, reward as reward_mod, rng, sensor
+from .batching import cond_any, lazy_where
 from .config import Config
 from .geometry import clearance, disk_gap
 from .replay import ReplayBuffer, Snapshot, init_buffer, restore_target, write
@@ -114,20 +115,21 @@ class NavEnv:
         k_step, k_reset = jax.random.split(key)
         state, obs, rew, done, info = self.step_core(k_step, state, cmd)
         if self.config.episode.mode == "train":
-            fresh, fresh_obs = self.reset(k_reset)
-            trunc = info["truncated"][0]
-            state = jax.tree.map(lambda n, o: jnp.where(trunc, n, o), fresh, state)
-            obs = jax.tree.map(lambda n, o: jnp.where(trunc, n, o), fresh_obs, obs)
+            # the re-draw runs only when needed, also under jax.vmap (see lstp_jax.batching)
+            state, obs = lazy_where(info["truncated"][0], self.reset, (state, obs), k_reset)
         return state, obs, rew, done, info
 
     def step_core(self, key: jax.Array, state: EnvState, cmd: jax.Array):
         """The step without the scene re-draw at truncation; ``info["final_obs"]`` is its obs."""
         mid = self._move(key, state, cmd)
         if self.config.episode.mode == "train":
-            need = mid["respawned"] | mid["new_goal"]
-            draw = lambda m: self._respawn(m, state.scene, sequential=False)
-            draw_seq = lambda m: self._respawn(m, state.scene, sequential=True)
-            mid = jax.lax.cond(jnp.sum(need) >= 2, draw_seq, draw, mid)
+            # vectorised draws unless two agents need one (then sequential, which gives the same
+            # result where at most one does); none at all on steps where no agent needs a draw
+            def draws(m, scene):
+                need = m["respawned"] | m["new_goal"]
+                return cond_any(jnp.sum(need) >= 2, lambda m, sc: self._respawn(m, sc, sequential=True),
+                                lambda m, sc: self._respawn(m, sc, sequential=False), m, scene)
+            mid = lazy_where(jnp.any(mid["respawned"] | mid["new_goal"]), draws, mid, mid, state.scene)
         return self._finish(state, mid)
 
     def _move(self, key: jax.Array, state: EnvState, cmd: jax.Array) -> dict:

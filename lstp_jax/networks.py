@@ -119,6 +119,35 @@ def _stacked_orthogonal(n_blocks: int) -> Callable:
     return init
 
 
+def mixed_dot_general(compute_dtype: str) -> Callable | None:
+    """A ``lax.dot_general`` that multiplies in ``compute_dtype`` and accumulates in float32.
+
+    ``"float32"`` gives None (Flax's default dot). ``"bfloat16"`` casts both operands to
+    bfloat16 and asks for a float32 result: on CPUs with AMX / AVX512-BF16 XLA runs such dots
+    several times faster than float32 ones; parameters, activations and everything outside the
+    matmuls stay float32 (mixed precision). Relative error of a gradient ~3e-3.
+    """
+    if compute_dtype == "float32":
+        return None
+    if compute_dtype != "bfloat16":
+        raise ValueError(f"compute_dtype = {compute_dtype!r}; allowed: 'float32', 'bfloat16'")
+
+    def dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None, **kw):
+        return jax.lax.dot_general(lhs.astype(jnp.bfloat16), rhs.astype(jnp.bfloat16), dimension_numbers,
+                                   preferred_element_type=jnp.float32)
+
+    return dot_general
+
+
+def _matmul(compute_dtype: str) -> Callable:
+    """``x @ w`` in ``compute_dtype`` with float32 accumulation (see ``mixed_dot_general``)."""
+    if compute_dtype == "float32":
+        return jnp.matmul
+    mixed_dot_general(compute_dtype)  # validates
+    return lambda x, w: jnp.matmul(x.astype(jnp.bfloat16), w.astype(jnp.bfloat16),
+                                   preferred_element_type=jnp.float32)
+
+
 def _normalise(m: nn.Module, scans: Array, state: Array) -> tuple[Array, Array]:
     """Shared input normalisation of module ``m`` (see the module docstring)."""
     scans = jnp.asarray(scans, jnp.float32) / m.max_range
@@ -135,19 +164,21 @@ class GRU(nn.Module):
     """
 
     features: int
+    compute_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
         H = self.features
+        mm = _matmul(self.compute_dtype)
         wi = self.param("wi", nn.initializers.lecun_normal(), (x.shape[-1], 3 * H))
         bi = self.param("bi", nn.initializers.zeros_init(), (3 * H,))
         wh = self.param("wh", _stacked_orthogonal(3), (H, 3 * H))
         bhn = self.param("bhn", nn.initializers.zeros_init(), (H,))
-        xi = x @ wi + bi  # (B, T, 3H): input projection of every step at once
+        xi = mm(x, wi) + bi  # (B, T, 3H): input projection of every step at once
         h = jnp.zeros(x.shape[:-2] + (H,), x.dtype)
         outs = []
         for t in range(x.shape[-2]):  # T is static and small (5): unrolled
-            hh = h @ wh
+            hh = mm(h, wh)
             r = nn.sigmoid(xi[..., t, :H] + hh[..., :H])
             z = nn.sigmoid(xi[..., t, H:2 * H] + hh[..., H:2 * H])
             n = jnp.tanh(xi[..., t, 2 * H:] + r * (hh[..., 2 * H:] + bhn))
@@ -162,6 +193,7 @@ class MLP(nn.Module):
     features: Sequence[int]
     activation: Callable = nn.elu
     last_kernel_scale: float = 1.0
+    compute_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
@@ -169,7 +201,8 @@ class MLP(nn.Module):
             last = i == len(self.features) - 1
             init = nn.initializers.variance_scaling(
                 self.last_kernel_scale ** 2 if last else 1.0, "fan_in", "truncated_normal")
-            x = nn.Dense(f, kernel_init=init, name=f"dense_{i}")(x)
+            x = nn.Dense(f, kernel_init=init, dot_general=mixed_dot_general(self.compute_dtype),
+                         name=f"dense_{i}")(x)
             if not last:
                 x = self.activation(x)
         return x
@@ -204,30 +237,33 @@ class LSTPNet(nn.Module):
     heading_scale: float = math.pi
     v_max: float = 1.0
     w_max: float = math.pi
+    compute_dtype: str = "float32"
+    """dtype of the matmuls ("bfloat16": mixed precision, see ``mixed_dot_general``)"""
 
     @nn.compact
     def __call__(self, scans: Array, state: Array) -> tuple[Array, Array, Array]:
         x, s = _normalise(self, scans, state)
+        dg = mixed_dot_general(self.compute_dtype)
         if self.encoder == "gru":
             h = x
             for i in range(self.gru_layers):
-                h = GRU(self.hidden, name=f"gru_{i}")(h)
+                h = GRU(self.hidden, compute_dtype=self.compute_dtype, name=f"gru_{i}")(h)
         elif self.encoder == "linear":
-            h = nn.elu(nn.Dense(self.hidden, name="frame_0")(x))
-            h = nn.elu(nn.Dense(self.hidden, name="frame_1")(h))
+            h = nn.elu(nn.Dense(self.hidden, dot_general=dg, name="frame_0")(x))
+            h = nn.elu(nn.Dense(self.hidden, dot_general=dg, name="frame_1")(h))
         else:
             raise ValueError(f"unknown encoder {self.encoder!r}; allowed: 'gru', 'linear'")
         if self.attention:
             c = nn.MultiHeadDotProductAttention(
                 num_heads=self.heads, qkv_features=self.hidden, out_features=self.hidden,
-                name="attention")(h[..., -1:, :], h, h)[..., 0, :]
+                qkv_dot_general=dg, out_dot_general=dg, name="attention")(h[..., -1:, :], h, h)[..., 0, :]
         else:
             c = h[..., -1, :]
-        e = nn.Dense(self.state_features, name="state_enc")(s)
-        sb = nn.Dense(self.state_features, name="state_res")(nn.elu(e) + e)
+        e = nn.Dense(self.state_features, dot_general=dg, name="state_enc")(s)
+        sb = nn.Dense(self.state_features, dot_general=dg, name="state_res")(nn.elu(e) + e)
         data = jnp.concatenate([c, sb], axis=-1)
-        mean = MLP(tuple(self.mlp) + (self.action_dim,), nn.elu, 0.01, name="actor")(data)
-        value = MLP(tuple(self.mlp) + (1,), nn.elu, 1.0, name="critic")(data)[..., 0]
+        mean = MLP(tuple(self.mlp) + (self.action_dim,), nn.elu, 0.01, self.compute_dtype, name="actor")(data)
+        value = MLP(tuple(self.mlp) + (1,), nn.elu, 1.0, self.compute_dtype, name="critic")(data)[..., 0]
         log_std = self.param("log_std", nn.initializers.zeros_init(), (self.action_dim,))
         return mean, log_std, value
 
@@ -249,17 +285,20 @@ class CNNPolicy(nn.Module):
     heading_scale: float = math.pi
     v_max: float = 1.0
     w_max: float = math.pi
+    compute_dtype: str = "float32"
+    """dtype of the dense layers' matmuls (the convolutions stay float32)"""
 
     @nn.compact
     def __call__(self, scans: Array, state: Array) -> tuple[Array, Array, Array]:
         x, s = _normalise(self, scans, state)
+        dg = mixed_dot_general(self.compute_dtype)
         x = jnp.swapaxes(x, -1, -2)  # (B, N, F): frames are the channels
         for i, (c, k, st) in enumerate(zip(self.channels, self.kernels, self.strides)):
             x = nn.relu(nn.Conv(c, (k,), strides=(st,), padding="VALID", name=f"conv_{i}")(x))
         x = x.reshape(x.shape[:-2] + (-1,))
-        x = nn.relu(nn.Dense(self.dense[0], name="dense_0")(x))
+        x = nn.relu(nn.Dense(self.dense[0], dot_general=dg, name="dense_0")(x))
         x = jnp.concatenate([x, s], axis=-1)
-        x = nn.relu(nn.Dense(self.dense[1], name="dense_1")(x))
+        x = nn.relu(nn.Dense(self.dense[1], dot_general=dg, name="dense_1")(x))
         mean = nn.Dense(self.action_dim, kernel_init=nn.initializers.variance_scaling(
             1e-4, "fan_in", "truncated_normal"), name="actor")(x)
         value = nn.Dense(1, name="critic")(x)[..., 0]

@@ -100,6 +100,10 @@ class TrainConfig:
     keep_checkpoints: int = 3
     net_hidden: int = 256
     """hidden size of the encoder (SPEC: 256)"""
+    compute_dtype: Literal["float32", "bfloat16"] = "bfloat16"
+    """dtype of the network's matmuls during training: bfloat16 multiplies with float32
+    accumulation (parameters, optimiser and everything else stay float32; ~1.5-2x faster on CPUs
+    with AMX / AVX512-BF16); float32 is the exact path. Evaluation and export always run float32."""
     init_log_std: float = 0.0
     """initial value of the policy's learned log-std, both action dims (SPEC: 0)"""
     init_params: Optional[str] = None
@@ -193,7 +197,7 @@ class _Stage:
         self.env_config = cfg.env_config(stage)
         self.env = NavEnv(self.env_config)
         self.net_kwargs = cfg.net_kwargs(stage)
-        self.net = make_network(cfg.policy, **self.net_kwargs)
+        self.net = make_network(cfg.policy, compute_dtype=cfg.compute_dtype, **self.net_kwargs)
         self.num_envs = cfg.envs_for(stage)
         self.trainer = make_train(self.env, self.net, cfg.ppo, self.num_envs)
         self.steps_per_update = cfg.ppo.rollout_len * self.num_envs * self.env.num_agents

@@ -205,3 +205,38 @@ def test_command_from_action():
     np.testing.assert_allclose(np.asarray(w), [0.0, -math.pi, math.pi, math.pi * math.tanh(0.25)], atol=1e-6)
     v, w = command_from_action(jnp.array([0.0, 1.0]), 0.22, 2.84)
     assert v.shape == () and abs(float(v) - 0.11) < 1e-7 and abs(float(w) - 2.84 * math.tanh(1.0)) < 1e-6
+
+
+@pytest.mark.parametrize("name", ["lstp", "cnn"])
+def test_bfloat16_matmuls_close_to_float32(nets, inputs, name):
+    """compute_dtype="bfloat16" (the trainer's default) uses the same parameters and gives the
+    float32 outputs, PPO loss and gradient to bfloat16 rounding (~3e-3 relative)."""
+    from lstp_jax.ppo import PPOConfig, Transition, ppo_loss
+    net32, params, _ = nets[name]
+    net16 = make_network(name, compute_dtype="bfloat16")
+    scans, state = inputs
+    m32, s32, v32 = jax.jit(net32.apply)(params, scans, state)
+    m16, s16, v16 = jax.jit(net16.apply)(params, scans, state)
+    assert m16.dtype == jnp.float32 and v16.dtype == jnp.float32
+    np.testing.assert_allclose(np.asarray(m16), np.asarray(m32), atol=2e-3 + 2e-2 * float(jnp.abs(m32).max()))
+    np.testing.assert_allclose(np.asarray(v16), np.asarray(v32), atol=2e-2 * (1 + float(jnp.abs(v32).max())))
+    k = jax.random.PRNGKey(3)
+    batch = Transition(scans=scans, state=state, action=jax.random.normal(k, (B, 2)), logp=jnp.full((B,), -2.0),
+                       value=jnp.zeros(B), reward=jnp.zeros(B), done=jnp.zeros(B, bool))
+    adv, ret = jax.random.normal(jax.random.fold_in(k, 1), (B,)), jax.random.normal(jax.random.fold_in(k, 2), (B,))
+    grad = lambda net: jax.jit(jax.grad(lambda p: ppo_loss(p, net.apply, batch, adv, ret, PPOConfig())[0]))(params)
+    g32, g16 = grad(net32), grad(net16)
+    rel = optax_rel(g16, g32)
+    assert rel < 0.03, rel
+
+
+def optax_rel(a, b) -> float:
+    num = sum(float(jnp.sum((x - y) ** 2)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+    den = sum(float(jnp.sum(y ** 2)) for y in jax.tree.leaves(b))
+    return math.sqrt(num / den)
+
+
+def test_compute_dtype_rejects_unknown():
+    net = make_network("lstp", compute_dtype="float16")
+    with pytest.raises(ValueError, match="compute_dtype"):
+        init_params(net, jax.random.key(0))
