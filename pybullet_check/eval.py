@@ -64,7 +64,17 @@ from lstp_jax.metrics import strict_json, wilson_interval
 from lstp_jax.types import Scene
 
 from .robot import RobotParams
-from .world import BulletWorld
+
+PYBULLET_MISSING = ("pybullet is not installed; this command needs the pybullet extra: "
+                    "pip install -e '.[pybullet]' (in the repository root)")
+try:
+    from .world import BulletWorld
+    _PYBULLET_ERROR = None
+except ModuleNotFoundError as _e:  # the extra is optional: say so in --help and in one line
+    if _e.name != "pybullet":
+        raise
+    BulletWorld = None
+    _PYBULLET_ERROR = PYBULLET_MISSING
 
 try:  # the surrogate's evaluation module (another developer's; optional)
     from lstp_jax import evaluate as _lev
@@ -494,7 +504,9 @@ def code_version() -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pybullet_check.eval", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m pybullet_check.eval", description=__doc__.split("\n\n")[0],
+                                 epilog="Needs the pybullet extra: pip install -e '.[pybullet]'"
+                                        + ("" if _PYBULLET_ERROR is None else " (not installed here)."))
     ap.add_argument("checkpoint", metavar="CKPT", help="run folder, checkpoint folder, or 'orca'")
     ap.add_argument("--protocol", choices=sorted(PROTOCOL_PRESETS), default="table2")
     ap.add_argument("--episodes", type=int, default=None,
@@ -511,6 +523,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     fail = cli_fail
+    if _PYBULLET_ERROR is not None:
+        return fail(_PYBULLET_ERROR)
     bad = bad_counts(args)
     if bad:
         return fail(bad)
