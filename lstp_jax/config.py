@@ -96,9 +96,27 @@ class RewardConfig:
     hs_coef: float = 0.05  # c_hs
     hs_tau: float = 0.125  # s, predicted heading = w * hs_tau
     hs_sigma: float = 0.1  # Gaussian std as a fraction of the field of view
-    hs_weight_sum: float = 0.5  # sum of the HS weights
+    hs_weight_sum: float = 0.5  # sum of the HS weights (of one side with "one_sided", see below)
+    hs_normalisation: Literal["one_sided", "two_sided"] = "one_sided"
+    """one_sided (orig, SPEC §5): the kernel is normalised as a one-sided kernel over the beams
+    (sum over k = 0..B-1 of g(k * beam spacing) = hs_weight_sum) and mirrored about the heading,
+    so each side sums to ~hs_weight_sum and both to ~2 hs_weight_sum; two_sided: the whole kernel
+    sums to hs_weight_sum (this project before the spec's correction)"""
+    progress: Literal["distance_angle", "distance"] = "distance_angle"
+    """the goal term w_goal * (m_prev - m_now) on m = ||[d, psi]|| (orig, SPEC §5: turning towards
+    the goal pays; d in m, psi in rad, d unclipped) or on m = d alone"""
     proximity_coef: float = 0.03
     proximity_distance: float = 1.0  # m, the proximity term applies below this min scan
+
+
+REWARD_CALIBRATIONS: dict[str, dict] = {
+    "paper": {},
+    "calibrated": {"r_collision": -10.0},
+}
+"""Named reward calibrations: ``RewardConfig`` overrides on top of the paper's constants (SPEC §5).
+``calibrated`` prices a collision at -10 (paper -2): with the HS and proximity terms costing
+~0.05-0.1 per step near clutter, -2 made crashing out of a pocket cheaper than driving on
+(docs/training-log.md; issue "Training that holds", hypothesis 1)."""
 
 
 @dataclass(frozen=True)

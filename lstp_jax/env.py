@@ -178,6 +178,8 @@ class NavEnv:
         clr = jnp.minimum(c_obs, c_rob)
         collided = active & (clr < rw.collision_distance)
         dist = jnp.linalg.norm(state.goal - pos, axis=-1)
+        heading = sensor.goal_features(pos, yaw, state.goal, cfg.lidar.goal_clip)[..., 1]
+        measure = reward_mod.goal_measure(dist, heading, rw)  # at the pose reached, before replay
         arrived = active & (dist < rw.arrival_radius) & ~collided
         t = state.t + 1
         truncated = jnp.broadcast_to(t >= cfg.episode.max_steps, arrived.shape)
@@ -210,7 +212,7 @@ class NavEnv:
         return dict(pos=pos, yaw=yaw, wheels=wheels, vel=vel, goal=state.goal, collisions=collisions,
                     restored=restored, respawned=respawned, new_goal=new_goal, back_frames=back_frames,
                     arrived=arrived, collided=collided, truncated=truncated, terminated=terminated,
-                    clr=clr, dist=dist, t=t, cmd=cmd, k_scan=k_scan, k_spawn=k_spawn)
+                    clr=clr, dist=dist, measure=measure, t=t, cmd=cmd, k_scan=k_scan, k_spawn=k_spawn)
 
     def _finish(self, state: EnvState, mid: dict):
         """Steps 5-6 of ``step_core``: sense at the final poses, reward, replay-buffer write."""
@@ -234,7 +236,9 @@ class NavEnv:
             frames = jnp.where(active[:, None, None], frames, state.frames)
 
         # 6. reward (scan-based terms only for agents whose pose was not reset)
-        r = reward_mod.reward(state.dist, mid["dist"], z, mid["cmd"][:, 1], arrived, collided, cfg.lidar, rw)
+        heading_prev = sensor.goal_features(state.pos, state.yaw, state.goal, cfg.lidar.goal_clip)[..., 1]
+        measure_prev = reward_mod.goal_measure(state.dist, heading_prev, rw)
+        r = reward_mod.reward(measure_prev, mid["measure"], z, mid["cmd"][:, 1], arrived, collided, cfg.lidar, rw)
         r = jnp.where(active, r, 0.0)
         dist_next = jnp.linalg.norm(goal - pos, axis=-1)
 

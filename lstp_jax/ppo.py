@@ -48,7 +48,18 @@ class PPOConfig:
     rollout_len: int = 256
     norm_adv: bool = True  # advantage normalisation per minibatch
     anneal_lr: bool = False
-    total_updates_for_anneal: int = 1000  # set by the trainer when anneal_lr is on
+    """decay lr linearly to 0 over ``total_updates_for_anneal`` updates"""
+    total_updates_for_anneal: int = 1000
+    """the anneal horizon in updates (``lstp_jax.train`` sets it from --total-steps)"""
+    kl_adaptive_lr: bool = True
+    """the original code's step-size control (SPEC §8): after every minibatch lr *= kl_lr_down if
+    approx-KL > 1.5 target_kl, lr *= kl_lr_up if approx-KL < 0.5 target_kl, then clip to
+    [lr_min, lr_max]; ``lr`` is the starting value"""
+    target_kl: float = 0.01
+    kl_lr_up: float = 1.1
+    kl_lr_down: float = 0.9
+    lr_min: float = 1e-5
+    lr_max: float = 1e-3
 
     def validate(self) -> "PPOConfig":
         def need(ok, name, v, allowed):
@@ -63,9 +74,17 @@ class PPOConfig:
         for n in ("ent_coef", "vf_coef"):
             v = getattr(self, n)
             need(math.isfinite(v) and v >= 0, n, v, "a finite number >= 0")
-        for n in ("epochs", "minibatches", "rollout_len"):
+        for n in ("epochs", "minibatches", "rollout_len", "total_updates_for_anneal"):
             v = getattr(self, n)
             need(isinstance(v, int) and v >= 1, n, v, "an integer >= 1")
+        for n in ("target_kl", "kl_lr_up", "kl_lr_down", "lr_min", "lr_max"):
+            v = getattr(self, n)
+            need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0, n, v, "a finite number > 0")
+        need(self.lr_min <= self.lr_max, "lr_min", self.lr_min, f"<= ppo.lr_max = {self.lr_max}")
+        need(self.kl_lr_down <= 1.0 <= self.kl_lr_up, "kl_lr_up", (self.kl_lr_down, self.kl_lr_up),
+             "kl_lr_down <= 1 <= kl_lr_up")
+        need(not (self.anneal_lr and self.kl_adaptive_lr), "anneal_lr", self.anneal_lr,
+             "False while ppo.kl_adaptive_lr is on (pick one step-size rule: --ppo.no-kl-adaptive-lr)")
         return self
 
 
@@ -156,6 +175,17 @@ def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
                        optax.inject_hyperparams(optax.adam)(learning_rate=lr, eps=cfg.adam_eps))
 
 
+def kl_adapt(opt_state, approx_kl: jax.Array, cfg: PPOConfig):
+    """The KL-adaptive step size of SPEC §8 applied to ``make_optimizer``'s learning rate."""
+    hp = opt_state[1].hyperparams
+    lr = hp["learning_rate"]
+    lr = jnp.where(approx_kl > 1.5 * cfg.target_kl, lr * cfg.kl_lr_down,
+                   jnp.where(approx_kl < 0.5 * cfg.target_kl, lr * cfg.kl_lr_up, lr))
+    lr = jnp.clip(lr, cfg.lr_min, cfg.lr_max).astype(jnp.asarray(hp["learning_rate"]).dtype)
+    inner = opt_state[1]._replace(hyperparams=dict(hp, learning_rate=lr))
+    return (opt_state[0], inner) + tuple(opt_state[2:])
+
+
 @dataclass
 class Trainer:
     env: NavEnv
@@ -168,8 +198,13 @@ class Trainer:
     rollout_fn: Callable  # the rollout part alone, jitted (for benchmarks)
 
 
-def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int) -> Trainer:
-    """Build the pure functions of PPO for ``num_envs`` vectorised copies of ``env``."""
+def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagger: bool = False) -> Trainer:
+    """Build the pure functions of PPO for ``num_envs`` vectorised copies of ``env``.
+
+    ``stagger``: ``init`` starts each environment's step counter at a random point of
+    ``[0, max_steps)``, so that the scene re-draws at ``max_steps`` are spread over the updates
+    instead of restarting the whole batch on the same step.
+    """
     ppo = ppo.validate()
     tx = make_optimizer(ppo)
     cfg_env = env.config
@@ -189,6 +224,9 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int) -> Tr
         if opt_state is None:
             opt_state = tx.init(params)
         env_state, obs = env.batch_reset(k_env, num_envs)
+        if stagger:
+            t0 = jax.random.randint(jax.random.fold_in(k_env, 1), (num_envs,), 0, cfg_env.episode.max_steps)
+            env_state = env_state.replace(t=t0.astype(env_state.t.dtype))
         runner = RunnerState(params=params, opt_state=opt_state, env_state=env_state, obs=obs, key=k_run,
                              update=jnp.zeros((), jnp.int32), ep_return=jnp.zeros((num_envs, A)))
         return jax.tree.map(jnp.copy, runner)  # distinct buffers: the runner is donated to update_chunk
@@ -215,7 +253,12 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int) -> Tr
             r_boot = r + ppo.gamma * v_final * trunc
             ep_ret = ep_ret + reward
             d = done
+            # agent-trials (from a fresh start to an arrival or a re-spawn): a clean arrival had no
+            # collision since the last fresh start; a re-spawn ends a trial that failed K + 1 times
+            clean = info["arrived"] & (env_state.collisions == 0)
             stats = {
+                "trial_success": stats["trial_success"] + clean.sum(),
+                "trial_end": stats["trial_end"] + (info["arrived"] | info["respawned"]).sum(),
                 "arrived": stats["arrived"] + info["arrived"].sum(),
                 "collided": stats["collided"] + info["collided"].sum(),
                 "trapped": stats["trapped"] + (info["truncated"] & ~info["terminated"]).sum(),
@@ -231,7 +274,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int) -> Tr
 
         zero = jnp.zeros((), jnp.float32)
         stats0 = {k: zero for k in ("arrived", "collided", "trapped", "ret_sum", "ret_count", "reward_sum",
-                                    "ep_steps_sum")}
+                                    "ep_steps_sum", "trial_success", "trial_end")}
         carry = (runner.env_state, runner.obs, runner.key, runner.ep_return, stats0)
         (env_state, obs, key, ep_ret, stats), traj = jax.lax.scan(step, carry, None, length=T)
         scans, st = flat_inputs(obs)
@@ -257,6 +300,8 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int) -> Tr
                 updates, opt_state = tx.update(grads, opt_state, params)
                 params = optax.apply_updates(params, updates)
                 aux = dict(aux, loss=loss, grad_norm=optax.global_norm(grads))
+                if ppo.kl_adaptive_lr:
+                    opt_state = kl_adapt(opt_state, aux["approx_kl"], ppo)
                 return (params, opt_state), aux
 
             return jax.lax.scan(minibatch, (params, opt_state), perm)
@@ -273,6 +318,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int) -> Tr
         metrics.update({
             "episodes": ends, "SR": stats["arrived"] / safe, "CR": stats["collided"] / safe,
             "TR": stats["trapped"] / safe,
+            "trial_success": stats["trial_success"], "trial_end": stats["trial_end"],
             "return": stats["ret_sum"] / jnp.maximum(stats["ret_count"], 1.0),
             "reward_per_step": stats["reward_sum"] / (T * N),
             "arrival_steps": stats["ep_steps_sum"] / jnp.maximum(stats["arrived"], 1.0),

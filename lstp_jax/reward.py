@@ -9,7 +9,8 @@ from .sensor import beam_angles
 
 
 def hs_weights(w_cmd: jax.Array, lidar: LidarConfig, rw: RewardConfig) -> jax.Array:
-    """Gaussian beam weights centred on the predicted heading w * hs_tau, summing to hs_weight_sum.
+    """Gaussian beam weights centred on the predicted heading w * hs_tau (normalisation: see
+    ``RewardConfig.hs_normalisation``).
 
     w_cmd (A,) angular speed; returns (A, B). sigma = hs_sigma * fov.
     """
@@ -17,7 +18,18 @@ def hs_weights(w_cmd: jax.Array, lidar: LidarConfig, rw: RewardConfig) -> jax.Ar
     mu = w_cmd[..., None] * rw.hs_tau
     sig = rw.hs_sigma * lidar.fov
     g = jnp.exp(-0.5 * ((ang - mu) / sig) ** 2)
+    if rw.hs_normalisation == "one_sided":  # a one-sided kernel over the beams, mirrored
+        offsets = ang - ang[0]  # 0, spacing, 2 spacing, ...
+        norm = jnp.sum(jnp.exp(-0.5 * (offsets / sig) ** 2))
+        return rw.hs_weight_sum * g / norm
     return rw.hs_weight_sum * g / jnp.sum(g, axis=-1, keepdims=True)
+
+
+def goal_measure(dist: jax.Array, heading: jax.Array, rw: RewardConfig) -> jax.Array:
+    """What the goal term measures progress on: ||[d, psi]|| (``distance_angle``) or d."""
+    if rw.progress == "distance_angle":
+        return jnp.sqrt(dist ** 2 + heading ** 2)
+    return dist
 
 
 def proximity_penalty(z: jax.Array, lidar: LidarConfig, rw: RewardConfig) -> jax.Array:
@@ -38,7 +50,10 @@ def obstacle_reward(z: jax.Array, w_cmd: jax.Array, lidar: LidarConfig, rw: Rewa
 
 def reward(dist_prev: jax.Array, dist_now: jax.Array, z: jax.Array, w_cmd: jax.Array,
            arrived: jax.Array, collided: jax.Array, lidar: LidarConfig, rw: RewardConfig) -> jax.Array:
-    """R = r_g + r_c per agent; only r_arrival on the arrival step; r_collision on collision."""
+    """R = r_g + r_c per agent; only r_arrival on the arrival step; r_collision on collision.
+
+    ``dist_prev`` / ``dist_now``: the goal measure (``goal_measure``) before and after the step.
+    """
     r_g = rw.w_goal * (dist_prev - dist_now)
     r_c = jnp.where(collided, rw.r_collision, obstacle_reward(z, w_cmd, lidar, rw))
     return jnp.where(arrived, rw.r_arrival, r_g + r_c)

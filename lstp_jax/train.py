@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 
 from . import checkpoint as ckpt_mod
-from .config import PRESETS, Config, preset
+from .config import PRESETS, REWARD_CALIBRATIONS, Config, preset
 from .env import NavEnv
 from .networks import POLICIES, make_network, network_kwargs
 from .ppo import PPOConfig, make_train, shard_runner
@@ -70,6 +70,16 @@ class TrainConfig:
     """parallel environments in multi-agent stages (x agents each)"""
     reward: Literal["hs", "conventional"] = "hs"
     """obstacle reward: heading-stability (HS) or conventional (proximity only)"""
+    reward_calibration: Literal["paper", "calibrated"] = "paper"
+    """paper: the reward constants of SPEC §5; calibrated: ``config.REWARD_CALIBRATIONS["calibrated"]``
+    on top of them (a collision priced at -10 instead of -2)"""
+    curriculum_signal: Literal["episodes", "trials"] = "episodes"
+    """what the rolling success rate counts. episodes: arrivals / (arrivals + collisions), each
+    local-replay restore counted as a failure; trials: whole agent-trials, a clean arrival (no
+    collision since the fresh start) over all trials ended by an arrival or a re-spawn"""
+    stagger_resets: bool = False
+    """start each environment's episode clock at a random step, so scene re-draws are spread over
+    the updates instead of restarting every environment on the same step"""
     control_hz: float = 60.0
     """control rate of the simulator during training (SPEC default 60 Hz)"""
     max_steps: int = 2500
@@ -88,6 +98,8 @@ class TrainConfig:
     seed: int = 0
     out: str = "runs/default"
     """run folder (config, metrics.csv, tb/, checkpoints/)"""
+    recipe: Optional[str] = None
+    """start from a named training recipe (``RECIPES``: lstp-nav); the other flags given override it"""
     resume: Optional[str] = None
     """continue the run in this folder after a stop (same steps, optimiser, stage and RNG)"""
     overwrite: bool = False
@@ -143,6 +155,8 @@ class TrainConfig:
         need(math.isfinite(self.init_log_std) and -5.0 <= self.init_log_std <= 2.0, "init_log_std",
              self.init_log_std, "[-5, 2]")
         need(self.devices >= 0, "devices", self.devices, ">= 0")
+        need(self.reward_calibration in REWARD_CALIBRATIONS, "reward_calibration", self.reward_calibration,
+             ", ".join(REWARD_CALIBRATIONS))
         self.ppo.validate()
         return self
 
@@ -150,7 +164,7 @@ class TrainConfig:
         """The environment config of one curriculum stage with this run's overrides."""
         world = {} if self.num_obstacles < 0 else {"num_obstacles": self.num_obstacles}
         base = preset(stage)
-        reward = {"obstacle_reward": self.reward}
+        reward = {"obstacle_reward": self.reward, **REWARD_CALIBRATIONS[self.reward_calibration]}
         if self.step_reward_hz > 0:
             k = self.step_reward_hz / self.control_hz
             reward.update(hs_coef=base.reward.hs_coef * k, proximity_coef=base.reward.proximity_coef * k)
@@ -185,7 +199,7 @@ class TrainConfig:
 
 
 METRIC_KEYS = ("update", "agent_steps", "stage", "SR", "CR", "TR", "episodes", "return", "reward_per_step",
-               "arrival_steps", "rolling_SR", "loss", "loss/policy", "loss/value", "entropy", "approx_kl",
+               "arrival_steps", "rolling_SR", "trial_SR", "loss", "loss/policy", "loss/value", "entropy", "approx_kl",
                "clip_frac", "explained_variance", "grad_norm", "lr", "value_mean", "steps_per_s", "wall_s")
 
 
@@ -199,8 +213,12 @@ class _Stage:
         self.net_kwargs = cfg.net_kwargs(stage)
         self.net = make_network(cfg.policy, compute_dtype=cfg.compute_dtype, **self.net_kwargs)
         self.num_envs = cfg.envs_for(stage)
-        self.trainer = make_train(self.env, self.net, cfg.ppo, self.num_envs)
         self.steps_per_update = cfg.ppo.rollout_len * self.num_envs * self.env.num_agents
+        ppo = cfg.ppo
+        if ppo.anneal_lr:  # the anneal horizon: this run's budget in this stage's updates
+            ppo = dataclasses.replace(ppo, total_updates_for_anneal=max(1, math.ceil(
+                cfg.total_steps / self.steps_per_update)))
+        self.trainer = make_train(self.env, self.net, ppo, self.num_envs, stagger=cfg.stagger_resets)
 
 
 def _devices(cfg: TrainConfig):
@@ -214,7 +232,8 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
     if cfg.resume:
         saved = load_saved_config(cfg.resume)
         for k in ("policy", "net_hidden", "num_envs", "num_envs_multi", "stages", "ppo", "control_hz", "noise",
-                  "reward", "max_steps", "num_obstacles", "seed", "init_log_std", "replay_len"):
+                  "reward", "max_steps", "num_obstacles", "seed", "init_log_std", "replay_len", "step_reward_hz",
+                  "reward_calibration", "stagger_resets", "compute_dtype"):
             if getattr(saved, k) != getattr(cfg, k):
                 raise ValueError(f"--resume {cfg.resume}: --{k.replace('_', '-')} = {getattr(cfg, k)!r} differs from "
                                  f"the run's {getattr(saved, k)!r}; only schedule fields (total steps, curriculum "
@@ -319,9 +338,13 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
                 update += 1
                 stage_updates += 1
                 agent_steps += stage.steps_per_update
-                # curriculum signal: arrivals / (arrivals + collisions); a scene re-draw at T_max
-                # cuts agent-episodes that did not fail, so truncations are left out here
-                history.append((m["SR"] * m["episodes"], (m["SR"] + m["CR"]) * m["episodes"]))
+                # curriculum signal: arrivals / (arrivals + collisions), or whole agent-trials; a
+                # scene re-draw at T_max cuts agent-episodes that did not fail: left out of both
+                if cfg.curriculum_signal == "trials":
+                    history.append((m["trial_success"], m["trial_end"]))
+                else:
+                    history.append((m["SR"] * m["episodes"], (m["SR"] + m["CR"]) * m["episodes"]))
+                m["trial_SR"] = m["trial_success"] / max(1.0, m["trial_end"])
                 win = history[-cfg.advance_window:]
                 rolling = sum(a for a, _ in win) / max(1.0, sum(e for _, e in win))
                 row = dict(m, update=update, agent_steps=agent_steps, stage=stage_idx, rolling_SR=rolling,
@@ -457,6 +480,22 @@ DEMO = dict(control_hz=15.0, max_steps=625, total_steps=122_880)
 the same 41.7 s episode limit as SPEC's 2500 steps at 60 Hz; a few minutes on a 2-core CPU."""
 
 
+RECIPES: dict[str, dict] = {
+    "lstp-nav": dict(
+        control_hz=15.0, max_steps=625,  # the spec's 41.7 s episode at 15 Hz (docs/training-log.md)
+        stages=("single-5", "single-15", "single-30", "multi-10"), advance_sr=0.8, advance_window=20,
+        min_stage_updates=20, max_stage_updates=150, curriculum_signal="trials",
+        num_envs=128, num_envs_multi=16, stagger_resets=True,  # many scenes per update, spread re-draws
+        init_log_std=-1.0, reward_calibration="calibrated",
+        ppo=PPOConfig(rollout_len=32, ent_coef=0.0),  # with the KL-adaptive step size (SPEC §8)
+        total_steps=8_000_000, checkpoint_every=10, keep_checkpoints=5,
+    ),
+}
+"""Named training recipes: ``TrainConfig`` fields on top of its defaults (``--recipe NAME``).
+``lstp-nav``: LSTP-Net from scratch through the curriculum; what each setting is for and the
+experiments behind it are in docs/training-log.md."""
+
+
 def main(argv: list[str] | None = None) -> None:
     import tyro
     argv = sys.argv[1:] if argv is None else argv
@@ -466,6 +505,12 @@ def main(argv: list[str] | None = None) -> None:
         cfg = dataclasses.replace(TrainConfig(), **DEMO, overwrite="--overwrite" in argv)
     else:
         cfg = tyro.cli(TrainConfig, args=argv, description=__doc__.split("\n\n")[0])
+    if cfg.recipe and not cfg.resume:
+        if cfg.recipe not in RECIPES:
+            print(f"error: --recipe {cfg.recipe!r} is unknown; allowed: {', '.join(RECIPES)}", file=sys.stderr)
+            raise SystemExit(2)
+        base = dataclasses.replace(TrainConfig(), **RECIPES[cfg.recipe], recipe=cfg.recipe)
+        cfg = tyro.cli(TrainConfig, args=argv, default=base, description=__doc__.split("\n\n")[0])
     if cfg.resume:
         # the run's saved config, with the flags given now on top of it
         try:

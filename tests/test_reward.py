@@ -15,8 +15,29 @@ def cfg():
     return preset("single-30")
 
 
+@pytest.fixture(scope="module")
+def two_sided(cfg):
+    return cfg.override(reward={"hs_normalisation": "two_sided"})
+
+
 @pytest.mark.parametrize("w", [0.0, 1.0, -2.0, math.pi])
-def test_hs_weights_sum_and_peak(cfg, w):
+def test_hs_weights_one_sided_normalisation(cfg, w):
+    """SPEC §5 (orig): a one-sided kernel over the 130 beams sums to 0.5, mirrored about the
+    heading; brute force over the beam offsets k * spacing."""
+    wts = np.asarray(R.hs_weights(jnp.array([w]), cfg.lidar, cfg.reward))[0]
+    ang = np.asarray(beam_angles(cfg.lidar), np.float64)
+    sig = 0.1 * math.pi
+    spacing = math.pi / 129
+    norm = sum(math.exp(-0.5 * (k * spacing / sig) ** 2) for k in range(130))
+    want = 0.5 * np.exp(-0.5 * ((ang - w * 0.125) / sig) ** 2) / norm
+    np.testing.assert_allclose(wts, want, rtol=1e-4, atol=1e-8)
+    if w == 0.0:  # heading between beams 64 and 65: both sides nearly whole, ~0.97 in all
+        assert 0.95 < wts.sum() < 1.0
+
+
+@pytest.mark.parametrize("w", [0.0, 1.0, -2.0, math.pi])
+def test_hs_weights_sum_and_peak(two_sided, w):
+    cfg = two_sided
     wts = np.asarray(R.hs_weights(jnp.array([w]), cfg.lidar, cfg.reward))[0]
     assert wts.sum() == pytest.approx(0.5, abs=1e-6)
     ang = np.asarray(beam_angles(cfg.lidar))
@@ -32,7 +53,17 @@ def test_free_space_costs_nothing(cfg):
     assert float(R.obstacle_reward(z, jnp.zeros(1), cfg.lidar, cfg.reward)[0]) == 0.0
 
 
-def test_uniform_wall_hand_computed(cfg):
+def test_uniform_wall_one_sided(cfg):
+    # every beam reads 2 m: HS = -0.05 * (sum of the weights) * (4 - 2)
+    z = jnp.full((1, 130), 2.0)
+    wsum = float(np.asarray(R.hs_weights(jnp.array([0.7]), cfg.lidar, cfg.reward)).sum())
+    assert 0.9 < wsum < 1.0
+    got = float(R.obstacle_reward(z, jnp.array([0.7]), cfg.lidar, cfg.reward)[0])
+    assert got == pytest.approx(-0.05 * wsum * 2.0, abs=1e-6)
+
+
+def test_uniform_wall_hand_computed(two_sided):
+    cfg = two_sided
     # every beam reads 2 m: HS = -0.05 * 0.5 * (4 - 2) = -0.05; min z = 2 >= 1: no proximity
     z = jnp.full((1, 130), 2.0)
     assert float(R.obstacle_reward(z, jnp.array([0.7]), cfg.lidar, cfg.reward)[0]) == pytest.approx(-0.05, abs=1e-6)
@@ -41,6 +72,38 @@ def test_uniform_wall_hand_computed(cfg):
     assert float(R.obstacle_reward(z, jnp.array([0.0]), cfg.lidar, cfg.reward)[0]) == pytest.approx(-0.1025, abs=1e-6)
     conv = cfg.override(reward={"obstacle_reward": "conventional"})
     assert float(R.obstacle_reward(z, jnp.array([0.0]), conv.lidar, conv.reward)[0]) == pytest.approx(-0.015, abs=1e-7)
+
+
+def test_goal_measure():
+    rw = preset("single-30").reward
+    d, psi = jnp.array([3.0, 1.0]), jnp.array([4.0, 0.0])
+    np.testing.assert_allclose(np.asarray(R.goal_measure(d, psi, rw)), [5.0, 1.0], rtol=1e-6)
+    rd = preset("single-30").override(reward={"progress": "distance"}).reward
+    np.testing.assert_allclose(np.asarray(R.goal_measure(d, psi, rd)), [3.0, 1.0])
+
+
+def test_turning_towards_the_goal_pays_in_the_env():
+    """A robot turning in place towards a goal behind it: ||[d, psi]|| shrinks, so the step pays
+    w_goal * (m_prev - m_now) > 0 with the default progress, nothing with progress = distance."""
+    from lstp_jax.env import NavEnv
+    from lstp_jax.scenario import scene_from_dict
+    import jax
+    out = {}
+    for prog in ("distance_angle", "distance"):
+        c = preset("single-30").override(reward={"progress": prog}).without_noise()
+        scene = scene_from_dict({"arena": [8, 8], "obstacles": [],
+                                 "agents": [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [-3.0, 0.5]}]}, c)
+        env = NavEnv(c, scene)
+        st, _ = env.reset(jax.random.PRNGKey(0))
+        st2, _, r, _, _ = env.step_command(jax.random.PRNGKey(1), st, jnp.array([[0.0, 3.0]]))
+        out[prog] = (float(r[0]), st, st2)
+    r_da, st, st2 = out["distance_angle"]
+    psi = lambda s: math.atan2(0.5 - float(s.pos[0, 1]), -3.0 - float(s.pos[0, 0])) - float(s.yaw[0])
+    wrap = lambda a: (a + math.pi) % (2 * math.pi) - math.pi
+    d = lambda s: math.hypot(-3.0 - float(s.pos[0, 0]), 0.5 - float(s.pos[0, 1]))
+    want = 3.5 * (math.hypot(d(st), wrap(psi(st))) - math.hypot(d(st2), wrap(psi(st2))))
+    assert want > 0.01 and r_da == pytest.approx(want, abs=2e-4)
+    assert abs(out["distance"][0]) < 1e-3
 
 
 def test_single_blocked_beam(cfg):
