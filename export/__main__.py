@@ -36,6 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"error: cannot export {args.checkpoint}: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # --out is a file, not writable, ...
+        print(f"error: --out {args.out}: cannot write there ({e.strerror or e})", file=sys.stderr)
+        return 2
     print(f"exported {loaded.policy} policy (step {loaded.meta.get('step')}) to {out}/"
           f"{{weights.npz,policy.json}}")
     return 0

@@ -556,6 +556,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for out in (args.json, args.plot):
         if out and not Path(out).absolute().parent.is_dir():
             return fail(f"output folder of {out!r} does not exist")
+        if out and Path(out).is_dir():
+            return fail(f"{out!r} is a folder; give a file name")
 
     all_results, tables = [], []
     want_traj = args.plot_episodes if args.plot else 0

@@ -247,6 +247,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not (0 < a.res <= 0.1):
         print(f"error: --res {a.res} must be in (0, 0.1] m", file=sys.stderr)
         return 2
+    if a.episodes is not None and a.episodes < 1:
+        print(f"error: --episodes {a.episodes} is invalid; allowed: >= 1", file=sys.stderr)
+        return 2
+    for flag, out in (("--json", a.json), ("--plot", a.plot)):
+        if out and not Path(out).absolute().parent.is_dir():
+            print(f"error: {flag} {out!r}: its folder does not exist", file=sys.stderr)
+            return 2
     records = None
     if a.records:
         p = Path(a.records)
@@ -255,8 +262,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         try:
             records = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
             print(f"error: --records {a.records!r} is not JSON ({e})", file=sys.stderr)
+            return 2
+        if not isinstance(records, dict) or not isinstance(records.get("results"), list):
+            print(f"error: --records {a.records!r}: not an lstp_jax.evaluate --json file (no 'results' list)",
+                  file=sys.stderr)
+            return 2
+        if records.get("protocol") != a.protocol:
+            print(f"error: --records {a.records!r} is for protocol {records.get('protocol')!r}, not "
+                  f"--protocol {a.protocol!r}", file=sys.stderr)
             return 2
     try:
         plan = protocol_paths(a.protocol, a.episodes, a.seed, a.res, progress=not a.no_progress)

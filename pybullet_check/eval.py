@@ -532,6 +532,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return fail(f"scenario file {args.scenario!r} does not exist")
     if args.json and not Path(args.json).absolute().parent.is_dir():
         return fail(f"output folder of {args.json!r} does not exist")
+    if args.json and Path(args.json).is_dir():
+        return fail(f"--json {args.json!r} is a folder; give a file name")
     try:
         policy = load_policy(args.checkpoint)
         if args.scenario is not None:  # validate the file before any work
