@@ -1,4 +1,4 @@
-"""Environment throughput: agent-steps per second of ``NavEnv.batch_step``.
+"""Environment throughput: agent-steps per second of ``NavEnv.batch_step`` and ``jax.vmap(NavEnv.step)``.
 
     python benchmarks/env_throughput.py [--presets single-30,multi-10] [--envs 16,64,256]
         [--steps 256] [--repeats 3] [--no-components] [--no-jaxnav] [--quick] [--json OUT]
@@ -14,7 +14,10 @@ inside the same kind of scan so XLA sees what it sees in the rollout:
 * ``step_core`` -- ``vmap(NavEnv.step_core)``: the step without the scene re-draw,
 * ``reset``     -- one ``NavEnv.batch_reset`` call (a whole scene re-draw of every env),
 
-and prints each as ms per step of the batch and as a share of ``batch_step``. CPU time (of this
+and prints each as ms per step of the batch and as a share of ``batch_step``; and
+``jax.vmap(env.step)`` (the gymnax-style API) in the same harness, with its time per step as a
+ratio to ``batch_step``'s. Every harness feeds the observations and rewards into its result,
+so XLA cannot drop work. CPU time (of this
 process) is reported next to wall time: the machine is shared and CPU time is less sensitive to
 other users' load.
 
@@ -93,8 +96,8 @@ def bench_batch_step(env: NavEnv, num_envs: int, steps: int, repeats: int, devic
             action = rng.normal(k1, 0, (num_envs, a, 2))
             if split is not None:
                 action = jax.lax.with_sharding_constraint(action, split)
-            state, _, rew, done, _ = env.batch_step(k2, state, action)
-            return state, rew.sum() + done.sum()
+            state, obs, rew, done, _ = env.batch_step(k2, state, action)
+            return state, rew.sum() + done.sum() + obs.scans[..., -1, :].sum() + obs.goal.sum()
         state, out = jax.lax.scan(body, state, jax.random.split(key, steps))
         return state, out.sum()
 
@@ -103,6 +106,24 @@ def bench_batch_step(env: NavEnv, num_envs: int, steps: int, repeats: int, devic
     if devices > 1:
         state, split = _shard(state, num_envs, devices)
     return {"devices": devices, **_time_rollout(rollout, state, repeats)}
+
+
+def bench_vmap_step(env: NavEnv, num_envs: int, steps: int, repeats: int) -> dict:
+    """``jax.vmap(env.step)``: the gymnax-style API of the README, same actions and consumption
+    as ``bench_batch_step`` (observations and rewards feed the result)."""
+    a = env.num_agents
+
+    def rollout(state, key):
+        def body(state, k):
+            k1, k2 = jax.random.split(k)
+            action = rng.normal(k1, 0, (num_envs, a, 2))
+            state, obs, rew, done, _ = jax.vmap(env.step)(jax.random.split(k2, num_envs), state, action)
+            return state, rew.sum() + done.sum() + obs.scans[..., -1, :].sum() + obs.goal.sum()
+        state, out = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return state, out.sum()
+
+    state, _ = env.batch_reset(jax.random.PRNGKey(0), num_envs)
+    return _time_rollout(rollout, _fresh(state), repeats)
 
 
 def bench_step_core(env: NavEnv, num_envs: int, steps: int, repeats: int) -> dict:
@@ -163,7 +184,8 @@ def bench_jaxnav(num_agents: int, beams: int, num_envs: int, steps: int, repeats
             acts = jax.random.uniform(ka, (len(agents), num_envs, 2), minval=-1.0, maxval=1.0)
             actions = {ag: acts[i] for i, ag in enumerate(agents)}
             obs, state, rew, done, info = jax.vmap(env.step)(jax.random.split(ks, num_envs), state, actions)
-            return state, sum(r.sum() for r in jax.tree.leaves(rew))
+            # observations and rewards both feed the result: otherwise XLA drops the LiDAR work
+            return state, (sum(r.sum() for r in jax.tree.leaves(rew)) + sum(o.sum() for o in jax.tree.leaves(obs)))
         _, out = jax.lax.scan(body, state, jax.random.split(k1, steps))
         return out.sum()
 
@@ -195,7 +217,7 @@ def main(argv=None) -> dict:
     if max(dev_counts) > n_dev:
         p.error(f"--devices {args.devices}: only {n_dev} devices visible")
     sizes = [int(s) for s in args.envs.split(",") if s]
-    rows, comp_rows, results = [], [], []
+    rows, comp_rows, vmap_rows, results = [], [], [], []
     for name in presets:
         env = NavEnv(preset(name))
         a = env.num_agents
@@ -215,6 +237,14 @@ def main(argv=None) -> dict:
                              "ms": r["wall_s"] / args.steps * 1e3, "compile": r["compile_s"]})
                 print(f"  {name} E={e} devices={d}: {rate:,.0f} agent-steps/s", file=sys.stderr, flush=True)
             r = rec["batch_step"]
+            vm = bench_vmap_step(env, e, args.steps, args.repeats)
+            rec["vmap_step"] = vm
+            rec["vmap_over_batch_time"] = vm["wall_s"] / r["wall_s"]
+            vmap_rows.append({"preset": name, "envs": e, "batch": e * a * args.steps / r["wall_s"],
+                              "vmap": e * a * args.steps / vm["wall_s"], "ratio": vm["wall_s"] / r["wall_s"],
+                              "ratio_cpu": vm["cpu_s"] / r["cpu_s"]})
+            print(f"  {name} E={e} vmap(step): {e * a * args.steps / vm['wall_s']:,.0f} agent-steps/s",
+                  file=sys.stderr, flush=True)
             if not args.no_components:
                 sc = bench_scan(env, e, args.steps, args.repeats)
                 co = bench_step_core(env, e, args.steps, args.repeats)
@@ -232,6 +262,10 @@ def main(argv=None) -> dict:
                          ["preset", "envs", "host devices", "agents in batch", "agent-steps/s (wall, median)",
                           "agent-steps/s (wall, best run)", "agent-steps/s (CPU time)",
                           "ms / batch step", "compile s"]))
+    print("\n### The documented API: jax.vmap(env.step) against batch_step (1 device, same harness)\n")
+    print(markdown_table(vmap_rows, ["preset", "envs", "batch", "vmap", "ratio", "ratio_cpu"],
+                         ["preset", "envs", "batch_step agent-steps/s", "vmap(step) agent-steps/s",
+                          "vmap / batch time per step (wall)", "(CPU time)"]))
     if comp_rows:
         print("\n### Components (ms per batch step; reset: ms per call; share of batch_step CPU time)\n")
         print(markdown_table(comp_rows, ["preset", "envs", "component", "ms", "cpu_ms", "share", "compile"],

@@ -7,9 +7,13 @@ For each policy: compile time of one update, then the mean wall time of ``--upda
 split into the rollout (env + policy forward, measured alone) and the rest (GAE + 3 epochs x 8
 minibatches of PPO). SPEC §8 settings by default (rollout 256, 3 epochs, 8 minibatches).
 
+Each policy runs once per ``--compute-dtypes`` entry (float32, the exact path, and bfloat16,
+the trainer's mixed-precision default) in the same process, with the ratio between them.
+
 The *floor* column is what the network alone costs: XLA's FLOP count of one forward pass per
 rollout sample plus one forward+backward pass per sample and epoch, divided by this machine's
-measured dense float32 matmul rate: no implementation of this PPO on this CPU can beat it.
+measured dense float32 matmul rate: no float32 implementation of this PPO on this CPU can beat
+it (bfloat16 matmuls run at a higher rate on CPUs with AMX / AVX512-BF16, so they can).
 """
 from __future__ import annotations
 
@@ -58,10 +62,11 @@ def network_flops(net, params, batch: int = 256) -> tuple[float, float]:
     return fwd, bwd
 
 
-def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, updates: int, rate: float) -> dict:
+def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, updates: int, rate: float,
+          compute_dtype: str = "float32") -> dict:
     cfg = preset(preset_name)
     env = NavEnv(cfg)
-    net = make_network(policy, **network_kwargs(cfg))
+    net = make_network(policy, compute_dtype=compute_dtype, **network_kwargs(cfg))
     ppo = PPOConfig(rollout_len=rollout_len)
     tr = make_train(env, net, ppo, num_envs)
     runner = tr.init(jax.random.PRNGKey(0))
@@ -82,10 +87,10 @@ def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, update
         r = tr.rollout_fn(runner)
     jax.block_until_ready(r)
     per_rollout = (time.perf_counter() - t) / updates
-    fwd, bwd = network_flops(net, runner.params)
+    fwd, bwd = network_flops(make_network(policy, **network_kwargs(cfg)), runner.params)  # float32 FLOPs
     floor_s = samples * (fwd + ppo.epochs * bwd) / rate
     return {
-        "policy": policy, "preset": preset_name, "num_envs": num_envs, "rollout_len": rollout_len,
+        "policy": policy, "compute_dtype": compute_dtype, "preset": preset_name, "num_envs": num_envs, "rollout_len": rollout_len,
         "samples_per_update": samples, "params": param_count(runner.params),
         "compile_s": first - per_update, "update_s": per_update, "rollout_s": per_rollout,
         "learn_s": per_update - per_rollout, "agent_steps_per_s": samples / per_update,
@@ -101,21 +106,31 @@ def main() -> None:
     ap.add_argument("--num-envs", type=int, default=16)
     ap.add_argument("--rollout-len", type=int, default=256)
     ap.add_argument("--updates", type=int, default=2)
+    ap.add_argument("--compute-dtypes", nargs="+", default=["float32", "bfloat16"],
+                    help="network matmul dtypes to time side by side (float32: the exact path of the code "
+                         "before mixed precision; bfloat16: the trainer's default)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--quick", action="store_true", help="rollout 64, 1 timed update")
     a = ap.parse_args()
     if a.quick:
         a.rollout_len, a.updates = 64, 1
     rate = matmul_rate()
-    rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, rate) for p in a.policies]
+    rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, rate, dt)
+            for p in a.policies for dt in a.compute_dtypes]
+    base = {r["policy"]: r["agent_steps_per_s"] for r in rows if r["compute_dtype"] == a.compute_dtypes[0]}
+    for r in rows:
+        r["speedup"] = r["agent_steps_per_s"] / base[r["policy"]]
+        r["of_floor"] = r["agent_steps_per_s"] / r["floor_agent_steps_per_s"]
     print(f"\nmachine: {platform.machine()} {os.cpu_count()} cores, jax {jax.__version__} "
           f"{jax.default_backend()}, measured matmul {rate / 1e9:.0f} GFLOP/s; preset {a.preset}, "
           f"{a.num_envs} envs x {a.rollout_len} steps, 3 epochs x 8 minibatches\n")
-    print("| policy | params | compile s | rollout s | update (GAE+SGD) s | agent-steps/s | floor agent-steps/s | train MFLOP/sample |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| policy | matmul dtype | params | compile s | rollout s | update (GAE+SGD) s | agent-steps/s | "
+          f"x {a.compute_dtypes[0]} | float32 floor agent-steps/s | of floor | train MFLOP/sample |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['policy']} | {r['params']:,} | {r['compile_s']:.1f} | {r['rollout_s']:.2f} | {r['learn_s']:.2f} | "
-              f"{r['agent_steps_per_s']:,.0f} | {r['floor_agent_steps_per_s']:,.0f} | {r['train_flops_per_sample'] / 1e6:.1f} |")
+        print(f"| {r['policy']} | {r['compute_dtype']} | {r['params']:,} | {r['compile_s']:.1f} | {r['rollout_s']:.2f} | "
+              f"{r['learn_s']:.2f} | {r['agent_steps_per_s']:,.0f} | {r['speedup']:.2f} | "
+              f"{r['floor_agent_steps_per_s']:,.0f} | {100 * r['of_floor']:.0f} % | {r['train_flops_per_sample'] / 1e6:.1f} |")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"matmul_flops_per_s": rate, "rows": rows}, f, indent=2)

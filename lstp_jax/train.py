@@ -198,6 +198,12 @@ class TrainConfig:
         return TrainConfig(**d)
 
 
+RESUME_MAY_CHANGE = frozenset({
+    "total_steps", "curriculum", "advance_sr", "advance_window", "min_stage_updates", "max_stage_updates",
+    "out", "resume", "overwrite", "recipe", "init_params", "chunk_updates", "checkpoint_every", "keep_checkpoints",
+    "progress", "tensorboard", "devices", "compute_dtype", "curriculum_signal"})
+"""The schedule fields a ``--resume`` may change; any other field that differs from the run's is refused."""
+
 METRIC_KEYS = ("update", "agent_steps", "stage", "SR", "CR", "TR", "episodes", "return", "reward_per_step",
                "arrival_steps", "rolling_SR", "trial_SR", "loss", "loss/policy", "loss/value", "entropy", "approx_kl",
                "clip_frac", "explained_variance", "grad_norm", "lr", "value_mean", "steps_per_s", "wall_s")
@@ -231,13 +237,12 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
     """Train; returns the run folder. ``progress_fn(row)`` is called after every update."""
     if cfg.resume:
         saved = load_saved_config(cfg.resume)
-        for k in ("policy", "net_hidden", "num_envs", "num_envs_multi", "stages", "ppo", "control_hz", "noise",
-                  "reward", "max_steps", "num_obstacles", "seed", "init_log_std", "replay_len", "step_reward_hz",
-                  "reward_calibration", "stagger_resets", "compute_dtype"):
-            if getattr(saved, k) != getattr(cfg, k):
+        for f in dataclasses.fields(TrainConfig):
+            k = f.name
+            if k not in RESUME_MAY_CHANGE and getattr(saved, k) != getattr(cfg, k):
                 raise ValueError(f"--resume {cfg.resume}: --{k.replace('_', '-')} = {getattr(cfg, k)!r} differs from "
-                                 f"the run's {getattr(saved, k)!r}; only schedule fields (total steps, curriculum "
-                                 f"thresholds, checkpointing, logging) may change on resume")
+                                 f"the run's {getattr(saved, k)!r}; only the schedule fields "
+                                 f"({', '.join(sorted(RESUME_MAY_CHANGE))}) may change on resume")
     cfg = cfg.validate()
     if cfg.resume and cfg.overwrite:
         raise ValueError(f"--resume {cfg.resume} and --overwrite exclude each other: --resume continues the run, "

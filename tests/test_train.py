@@ -283,3 +283,17 @@ def test_resume_of_a_finished_run_saves_nothing_and_cleans_a_partial_save(finish
     assert "nothing to do: the run is at 16 agent-steps" in out and "saved" not in out
     assert "removed" in out and not orphan.exists()
     assert _snapshot(run) == {k: v for k, v in before.items() if not k.startswith("checkpoints/.tmp-")}
+
+
+@pytest.mark.parametrize("flag,value", [("--step-reward-hz", "60"), ("--reward-calibration", "calibrated"),
+                                        ("--ppo.target-kl", "0.02")])
+def test_resume_refuses_a_changed_non_schedule_field(finished_run, tmp_path, capsys, flag, value):
+    """Every field outside train.RESUME_MAY_CHANGE is checked (the list is not hand-kept per field)."""
+    run = _copy(finished_run, tmp_path / "r")
+    before = _snapshot(run)
+    with pytest.raises(SystemExit):
+        main(["--resume", str(run), "--total-steps", "64", flag, value])
+    err = capsys.readouterr().err
+    name = flag.lstrip("-").split(".")[0].replace("-", "_")
+    assert f"--{name.replace('_', '-')}" in err and "differs" in err and "Traceback" not in err
+    assert _snapshot(run) == before
