@@ -143,14 +143,14 @@ def _single(config: Config):
 
 
 @functools.lru_cache(maxsize=16)
-def _batched(config: Config, num_envs: int):
-    """jit(reset), jit(step), jit(merge) of ``num_envs``
-    environments. The autoreset is a separate (host-decided) reset + merge, so the costly scene
-    draw is compiled once, in ``reset``, and only run on steps after an episode ended."""
-    env = NavEnv(config)
+def _batched(config: Config, num_envs: int, chunk: int):
+    """jit(step), jit(reset_into) and the state shapes of ``num_envs`` environments.
 
-    def reset(keys):  # one key per sub-environment; vmap(reset) is what env.batch_reset does
-        return jax.vmap(env.reset)(keys)
+    Resets (the first one and the autoresets) go through ``reset_into``: fresh scenes for up to
+    ``chunk`` sub-environments at once, scattered into the batch, so the costly scene draw is
+    compiled once (for ``chunk`` scenes) and an autoreset costs what the finished
+    sub-environments need, not a redraw of the whole batch."""
+    env = NavEnv(config)
 
     def step(key, state, cmd):
         k_next, k = jax.random.split(key)
@@ -161,11 +161,13 @@ def _batched(config: Config, num_envs: int):
         trunc = info["truncated"][:, 0] & ~term
         return k_next, state, obs, rew[:, 0], term, trunc, out
 
-    def merge(mask, fresh, old):
-        sel = lambda n, o: jnp.where(mask.reshape((-1,) + (1,) * (o.ndim - 1)), n, o)  # noqa: E731
-        return jax.tree.map(sel, fresh, old)
+    def reset_into(keys, idx, state, obs):  # keys (num_envs, 2); idx (chunk,), num_envs = padding
+        fresh, fresh_obs = jax.vmap(env.reset)(keys[jnp.minimum(idx, num_envs - 1)])
+        put = lambda old, new: old.at[idx].set(new, mode="drop")  # noqa: E731
+        return jax.tree.map(put, state, fresh), jax.tree.map(put, obs, fresh_obs)
 
-    return jax.jit(reset), jax.jit(step, donate_argnums=(1,)), jax.jit(merge)
+    shapes = jax.eval_shape(lambda k: jax.vmap(env.reset)(jax.random.split(k, num_envs)), jax.random.PRNGKey(0))
+    return jax.jit(step, donate_argnums=(1,)), jax.jit(reset_into, donate_argnums=(2, 3)), shapes
 
 
 def _single_agent(config: Config, who: str) -> None:
@@ -227,21 +229,32 @@ class NavVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
     def __init__(self, config: str | Config = "single-30", num_envs: int = 16, action: str = "normalized",
-                 max_steps: int | None = None, render_mode: str | None = None):
+                 max_steps: int | None = None, render_mode: str | None = None, reset_chunk: int | None = None):
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.config = make_config(config, max_steps)
         _single_agent(self.config, "NavVectorEnv")
-        self.num_envs = int(num_envs)
+        self.num_envs = E = int(num_envs)
+        self.reset_chunk = int(reset_chunk) if reset_chunk else min(E, max(4, E // 16))
         self.action_kind = action
         self.single_observation_space = observation_space(self.config)
         self.single_action_space = action_space(self.config, action)
-        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, E)
+        self.action_space = batch_space(self.single_action_space, E)
         self.render_mode = render_mode
-        self._reset_fn, self._step_fn, self._merge_fn = _batched(self.config, self.num_envs)
+        self._step_fn, self._reset_into, self._shapes = _batched(self.config, E, self.reset_chunk)
         self._key = self._state = None
-        self._needs_reset = np.zeros(self.num_envs, bool)
+        self._needs_reset = np.zeros(E, bool)
+
+    def _reset_envs(self, keys, which: np.ndarray, state, obs):
+        """Fresh episodes for the sub-environments ``which`` (indices), ``reset_chunk`` at a time."""
+        R = self.reset_chunk
+        for s in range(0, len(which), R):
+            idx = np.full(R, self.num_envs, np.int32)  # padding: dropped by the scatter
+            part = which[s:s + R]
+            idx[:len(part)] = part
+            state, obs = self._reset_into(keys, idx, state, obs)
+        return state, obs
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         if isinstance(seed, (list, tuple)):  # one seed per sub-environment
@@ -253,7 +266,8 @@ class NavVectorEnv(VectorEnv):
         else:
             super().reset(seed=seed)
             self._key, keys = self._split(_key(self.np_random))
-        self._state, obs = self._reset_fn(keys)
+        blank = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), self._shapes)
+        self._state, obs = self._reset_envs(keys, np.arange(self.num_envs), *blank)
         self._needs_reset[:] = False
         return _obs_np(jax.device_get(obs), (slice(None), 0)), {}
 
@@ -270,8 +284,7 @@ class NavVectorEnv(VectorEnv):
         reset = self._needs_reset
         if reset.any():  # NEXT_STEP autoreset: these return their new episode's first observation
             self._key, keys = self._split(self._key)
-            fresh, fresh_obs = self._reset_fn(keys)
-            state, obs = self._merge_fn(reset, (fresh, fresh_obs), (state, obs))
+            state, obs = self._reset_envs(keys, np.flatnonzero(reset), state, obs)
         self._state = state
         obs, rew, term, trunc, info = jax.device_get((obs, rew, term, trunc, info))
         keep = ~reset
