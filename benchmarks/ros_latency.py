@@ -13,7 +13,8 @@ TCPROS hops on loopback, the node's ``scan_to_frame`` and ``Policy.act``, and ro
   time; the latency of each = its Twist's arrival.
 * ``timer`` trigger (the default, ``_rate`` = the policy's 15 Hz): the node acts on its own
   clock on the newest scan, so a scan waits for the next tick (uniform in [0, 1/rate)). Each
-  trial holds one scan until the stack is uniform (0.45 s), then publishes a new one; the
+  trial holds one scan until the stack is uniform (0.45 s + a random fraction of a tick, so
+  that scans arrive at uniformly random phases of the node's clock), then publishes a new one; the
   latency = the first Twist that differs from the steady one.
 * ``compute``: ``NavCore.on_scan`` + ``tick`` in this process, no ROS (the part of the
   above that is the node's own work; this Python's numpy, not the system one).
@@ -158,7 +159,7 @@ class Peer:
 def run_mode(peer, trigger, trials, rng, master_env, policy_dir, rate):
     args = [SYSTEM_PY, "-m", "export.ros_node", f"_policy:={policy_dir}", f"_trigger:={trigger}",
             "_scan_timeout:=5.0", f"__name:=lstp_nav_{trigger}"]
-    if rate:
+    if trigger == "timer":
         args.append(f"_rate:={rate}")
     node = subprocess.Popen(args, cwd=ROOT, env=master_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
@@ -181,7 +182,9 @@ def run_mode(peer, trigger, trials, rng, master_env, policy_dir, rate):
         else:
             for i in range(trials + 2):
                 peer.publish_scan(scans[i % 63])
-                time.sleep(0.45)  # > 5 ticks: the stack holds this scan only
+                # > 5 ticks (the stack holds this scan only), plus a random part of a tick so
+                # that the next scan lands at a uniformly random phase of the node's clock
+                time.sleep(0.45 + rng.uniform(0.0, 1.0 / rate))
                 with peer.cond:
                     last = peer.twists[-1][1:] if peer.twists else None
                     peer.twists.clear()
@@ -246,7 +249,7 @@ def main(argv=None) -> int:
         os.environ.update({k: env[k] for k in ("ROS_MASTER_URI", "ROS_IP", "ROS_HOME", "ROS_LOG_DIR")})
         rospy.init_node("lstp_latency_bench", disable_signals=True)
         peer = Peer(rospy, (PoseStamped, Twist, Odometry, LaserScan))
-        lat, misses["scan"] = run_mode(peer, "scan", args.trials, rng, env, policy_dir, None)
+        lat, misses["scan"] = run_mode(peer, "scan", args.trials, rng, env, policy_dir, 0)
         rows.append(_row("scan trigger", lat, "scan -> Twist, ROS both ways"))
         if args.timer_trials > 0:
             lat, misses["timer"] = run_mode(peer, "timer", args.timer_trials, rng, env, policy_dir, rate)
