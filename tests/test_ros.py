@@ -280,6 +280,11 @@ def test_closed_loop_pybullet_reaches_goal(ros_env, policy_dir, tmp_path):
     """The node (system python3) drives the PyBullet TurtleBot3-like robot (the bridge, in this
     Python with the Debian rospy appended to its path) around a cylinder to a goal 5 m away."""
     pytest.importorskip("pybullet")
+    probe = subprocess.run([sys.executable, "-c", "import sys; from export.ros_node import ensure_rospy_path; "
+                            "sys.exit(0 if ensure_rospy_path() else 1)"], cwd=ROOT, capture_output=True)
+    if probe.returncode != 0:
+        pytest.skip(f"this Python ({sys.version.split()[0]}) cannot import the Debian rospy (another minor "
+                    f"version than the system python3?): the bridge needs both pybullet and rospy")
     node = _start_node(ros_env, policy_dir, tmp_path / "node.log")
     try:
         r = subprocess.run([sys.executable, "-m", "pybullet_check.ros_bridge", "--send-goal", "--timeout", "40",
