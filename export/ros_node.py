@@ -49,7 +49,7 @@ import math
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -293,21 +293,20 @@ class NodeParams:
     angle_offset: float = 0.0
     trigger: str = "timer"
     idle_zero_count: int = 3
-    extra: dict = field(default_factory=dict)
 
     @classmethod
     def from_rospy(cls, rospy) -> "NodeParams":
+        """The private parameters (``~name``), converted to the fields' types."""
         p = cls()
-        for name in ("policy", "scan_topic", "odom_topic", "goal_topic", "cmd_topic", "rate", "arrival_radius",
-                     "scan_timeout", "odom_timeout", "v_limit", "w_limit", "angle_offset", "trigger",
-                     "idle_zero_count"):
+        optional_floats = ("rate", "arrival_radius", "v_limit", "w_limit")
+        for name in cls.__dataclass_fields__:
             default = getattr(p, name)
             val = rospy.get_param("~" + name, default)
-            if default is not None and isinstance(default, (int, float)) and not isinstance(default, bool):
+            if name in optional_floats:
+                val = None if val is None else float(val)
+            elif val is not None:
                 val = type(default)(val)
-            elif name in ("rate", "arrival_radius", "v_limit", "w_limit") and val is not None:
-                val = float(val)
-            setattr(p, name, val if not isinstance(default, str) else str(val))
+            setattr(p, name, val)
         return p
 
 
