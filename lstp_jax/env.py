@@ -33,6 +33,14 @@ from .scenario import load_scenario, sample_scene
 from .types import Observation, Scene
 
 
+def _check_finite(checkify, prefix: str, tree) -> None:
+    """checkify.check that every floating leaf of ``tree`` is finite, naming the leaf."""
+    for path, leaf in jax.tree_util.tree_leaves_with_path(tree):
+        if jnp.issubdtype(jnp.asarray(leaf).dtype, jnp.floating):
+            name = prefix + jax.tree_util.keystr(path).replace("['", ".").replace("']", "")
+            checkify.check(jnp.all(jnp.isfinite(leaf)), f"non-finite {name}")
+
+
 @struct.dataclass
 class EnvState:
     scene: Scene
@@ -106,18 +114,50 @@ class NavEnv:
 
     # -- step ----------------------------------------------------------------------------------
     def step(self, key: jax.Array, state: EnvState, action: jax.Array):
-        """One control step from a policy-space action (A, 2); auto-resets at ``max_steps``."""
-        cmd = dynamics.command_from_action(action, self.config.robot.v_max, self.config.robot.w_max)
-        return self.step_command(key, state, cmd)
+        """One control step from a policy-space action (A, 2); auto-resets at ``max_steps``.
+
+        An agent whose action has a non-finite entry gets a zero command (it brakes) and
+        ``info["invalid_action"]`` says so; every other agent's step is unchanged.
+        """
+        cmd, bad = self._sanitised_command(action)
+        return self._step_command(key, state, cmd, bad)
 
     def step_command(self, key: jax.Array, state: EnvState, cmd: jax.Array):
-        """One control step from physical commands (A, 2) = (v, w); auto-resets at ``max_steps``."""
+        """One control step from physical commands (A, 2) = (v, w); auto-resets at ``max_steps``.
+        A non-finite command is a zero command (``info["invalid_action"]``)."""
+        bad = ~jnp.all(jnp.isfinite(cmd), -1)
+        return self._step_command(key, state, jnp.where(bad[..., None], 0.0, cmd), bad)
+
+    def _sanitised_command(self, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(zero command where the action is not finite, which agents' actions were not)."""
+        bad = ~jnp.all(jnp.isfinite(action), -1)
+        rb = self.config.robot
+        cmd = dynamics.command_from_action(jnp.where(bad[..., None], 0.0, action), rb.v_max, rb.w_max)
+        return jnp.where(bad[..., None], 0.0, cmd), bad
+
+    def _step_command(self, key: jax.Array, state: EnvState, cmd: jax.Array, bad: jax.Array):
         k_step, k_reset = jax.random.split(key)
         state, obs, rew, done, info = self.step_core(k_step, state, cmd)
+        info["invalid_action"] = bad
         if self.config.episode.mode == "train":
             # the re-draw runs only when needed, also under jax.vmap (see lstp_jax.batching)
             state, obs = lazy_where(info["truncated"][0], self.reset, (state, obs), k_reset)
         return state, obs, rew, done, info
+
+    def debug_step(self, key: jax.Array, state: EnvState, action: jax.Array):
+        """``step`` under ``jax.experimental.checkify``: returns ``(error, (state, obs, reward,
+        done, info))``; ``error.throw()`` raises naming the first non-finite input or output field
+        (e.g. ``state.pos``). Jit it like ``step``: ``jax.jit(env.debug_step)``."""
+        from jax.experimental import checkify
+
+        def checked(key, state, action):
+            _check_finite(checkify, "state", state)
+            _check_finite(checkify, "action", action)
+            out = self.step(key, state, action)
+            _check_finite(checkify, "next", {"state": out[0], "obs": out[1], "reward": out[2]})
+            return out
+
+        return checkify.checkify(checked)(key, state, action)
 
     def step_core(self, key: jax.Array, state: EnvState, cmd: jax.Array):
         """The step without the scene re-draw at truncation; ``info["final_obs"]`` is its obs."""
@@ -325,10 +365,19 @@ class NavEnv:
     def batch_step(self, key: jax.Array, state: EnvState, action: jax.Array):
         """``step`` over a batch of environments (action (E, A, 2)); the scene re-draw of
         truncated environments is only computed on steps where one needs it."""
-        cmd = dynamics.command_from_action(action, self.config.robot.v_max, self.config.robot.w_max)
-        return self.batch_step_command(key, state, cmd)
+        cmd, bad = self._sanitised_command(action)
+        return self._batch_step_command(key, state, cmd, bad)
 
     def batch_step_command(self, key: jax.Array, state: EnvState, cmd: jax.Array):
+        bad = ~jnp.all(jnp.isfinite(cmd), -1)
+        return self._batch_step_command(key, state, jnp.where(bad[..., None], 0.0, cmd), bad)
+
+    def _batch_step_command(self, key: jax.Array, state: EnvState, cmd: jax.Array, bad: jax.Array):
+        out = self._batch_step_inner(key, state, cmd)
+        out[4]["invalid_action"] = bad
+        return out
+
+    def _batch_step_inner(self, key: jax.Array, state: EnvState, cmd: jax.Array):
         num_envs = cmd.shape[0]
         k_step, k_reset = jax.random.split(key)
         if self.config.episode.mode != "train":

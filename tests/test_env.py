@@ -289,3 +289,37 @@ def test_replay_ring_restores_exact_states_under_random_driving():
             checked += 1
             after_fresh += bool(s > 0 and (restored[s - 1, i] or respawned[s - 1, i]))
     assert checked >= 10 and after_fresh >= 5, (checked, after_fresh)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_action_is_a_zero_command(multi, bad):
+    """A NaN / inf action entry brakes that agent (zero command), is counted in info, and
+    leaves every other agent's step bit for bit what a finite action gives."""
+    env, reset, step = multi
+    state, _ = reset(jax.random.PRNGKey(0))
+    a = jax.random.normal(jax.random.PRNGKey(1), (10, 2))
+    ref = step(jax.random.PRNGKey(2), state, a)
+    got = step(jax.random.PRNGKey(2), state, a.at[3, 1].set(bad))
+    s1, _, r1, _, i1 = got
+    assert np.isfinite(np.asarray(s1.pos)).all() and np.isfinite(np.asarray(r1)).all()
+    assert np.asarray(i1["invalid_action"]).tolist() == [i == 3 for i in range(10)]
+    np.testing.assert_array_equal(np.asarray(i1["cmd"])[3], [0.0, 0.0])
+    others = np.arange(10) != 3
+    np.testing.assert_array_equal(np.asarray(s1.pos)[others], np.asarray(ref[0].pos)[others])
+    assert not np.asarray(ref[4]["invalid_action"]).any()
+    # the batched path does the same
+    sb, _, rb, _, ib = env.batch_step(jax.random.PRNGKey(2), jax.tree.map(lambda x: x[None], state),
+                                      a.at[3, 1].set(bad)[None])
+    assert np.isfinite(np.asarray(sb.pos)).all() and bool(ib["invalid_action"][0, 3])
+
+
+def test_debug_step_names_the_first_non_finite_field(multi):
+    env = multi[0]
+    dstep = jax.jit(env.debug_step)
+    state, _ = env.reset(jax.random.PRNGKey(0))
+    err, _ = dstep(jax.random.PRNGKey(1), state, jnp.zeros((10, 2)))
+    assert err.get() is None
+    err, _ = dstep(jax.random.PRNGKey(1), state.replace(vel=state.vel.at[4, 0].set(jnp.nan)), jnp.zeros((10, 2)))
+    assert "non-finite state.vel" in err.get()
+    with pytest.raises(Exception, match="non-finite action"):
+        dstep(jax.random.PRNGKey(1), state, jnp.full((10, 2), jnp.nan))[0].throw()
