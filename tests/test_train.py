@@ -101,7 +101,8 @@ TWO_DEVICES = textwrap.dedent("""
         rows = []
         train(TrainConfig(preset="single-5", curriculum=False, net_hidden=8, num_envs=4, max_steps=30,
                           ppo=PPOConfig(rollout_len=8, minibatches=2, epochs=1), progress=False, tensorboard=False,
-                          total_steps=2 * 32, devices=n, out=sys.argv[1] + f"/d{n}"), progress_fn=rows.append)
+                          total_steps=2 * 32, devices=n, compute_dtype="float32", out=sys.argv[1] + f"/d{n}"),
+              progress_fn=rows.append)
         out[n] = [[r["loss"], r["loss/value"], r["loss/policy"], r["grad_norm"]] for r in rows]
     print(json.dumps(out))
 """)
@@ -121,7 +122,7 @@ def test_warm_start_and_init_log_std(tmp_path):
     src = checkpoint.load(base)
     # one update at a negligible learning rate: the warm run's parameters are the source's
     # (log-std replaced by --init-log-std)
-    tiny = {**TINY, "ppo": PPOConfig(rollout_len=8, minibatches=2, epochs=1, lr=1e-12)}
+    tiny = {**TINY, "ppo": PPOConfig(rollout_len=8, minibatches=2, epochs=1, lr=1e-12, kl_adaptive_lr=False)}
     warm = train(TrainConfig(**tiny, total_steps=16, out=str(tmp_path / "warm"), init_params=str(base),
                              init_log_std=-1.5))
     w = checkpoint.load(warm)
