@@ -1,9 +1,14 @@
 """``python -m lstp_jax.train``: PPO training with the curriculum, checkpoints and resume.
 
-With no arguments it runs the embedded default (``DEMO``): a short CPU training of LSTP-Net
-on ``single-5`` at a 15 Hz control rate that visibly learns (the success rate of finished
-agent-episodes climbs from ~0.2 to ~0.8 in ~60k agent-steps) and saves a checkpoint to
-``runs/default``. Every flag's default otherwise is the spec's (60 Hz, 2500-step episodes). ``--help`` lists every field with its default.
+Flags start from a named recipe (``RECIPES``, ``--recipe NAME``; flags given override it):
+
+* ``demo`` (used when ``--recipe`` is not given): a short CPU training of LSTP-Net on
+  ``single-5`` at a 15 Hz control rate that visibly learns, into ``runs/default``;
+* ``lstp-nav``: LSTP-Net from scratch through the curriculum (docs/training-log.md);
+* ``spec``: every field at its ``TrainConfig`` default, the spec's (60 Hz, 2500-step episodes).
+
+So ``python -m lstp_jax.train --seed 1`` is the demo with another seed, not a silent switch to
+the spec's settings. ``--help`` lists every field with its ``TrainConfig`` default.
 
 A run folder holds one run. A fresh start (no ``--resume``) into a folder that already holds run
 files (``config.json``, ``metrics.csv``, ``checkpoints/``, ...) is refused with a one-line error
@@ -99,7 +104,8 @@ class TrainConfig:
     out: str = "runs/default"
     """run folder (config, metrics.csv, tb/, checkpoints/)"""
     recipe: Optional[str] = None
-    """start from a named training recipe (``RECIPES``: lstp-nav); the other flags given override it"""
+    """the named recipe the other flags start from (``RECIPES``: demo, spec, lstp-nav; the command
+    line uses demo when it is not given)"""
     resume: Optional[str] = None
     """continue the run in this folder after a stop (same steps, optimiser, stage and RNG)"""
     overwrite: bool = False
@@ -481,11 +487,14 @@ def _append_csv(path: Path, row: dict) -> None:
 
 
 DEMO = dict(control_hz=15.0, max_steps=625, total_steps=122_880)
-"""The embedded default run (no arguments): LSTP-Net on single-5 at a 15 Hz control rate with
-the same 41.7 s episode limit as SPEC's 2500 steps at 60 Hz; a few minutes on a 2-core CPU."""
+"""The embedded default run (``--recipe demo``, the recipe used without ``--recipe``): LSTP-Net
+on single-5 at a 15 Hz control rate with the same 41.7 s episode limit as SPEC's 2500 steps at
+60 Hz; a few minutes on a 2-core CPU."""
 
 
 RECIPES: dict[str, dict] = {
+    "demo": DEMO,
+    "spec": {},
     "lstp-nav": dict(
         control_hz=15.0, max_steps=625,  # the spec's 41.7 s episode at 15 Hz (docs/training-log.md)
         stages=("single-5", "single-15", "single-30", "multi-10"), advance_sr=0.8, advance_window=20,
@@ -497,25 +506,26 @@ RECIPES: dict[str, dict] = {
     ),
 }
 """Named training recipes: ``TrainConfig`` fields on top of its defaults (``--recipe NAME``).
-``lstp-nav``: LSTP-Net from scratch through the curriculum; what each setting is for and the
-experiments behind it are in docs/training-log.md."""
+``demo``: the embedded default (used when ``--recipe`` is not given); ``spec``: the
+``TrainConfig`` defaults, i.e. the spec's; ``lstp-nav``: LSTP-Net from scratch through the
+curriculum; what each setting is for and the experiments behind it are in docs/training-log.md."""
 
 
 def main(argv: list[str] | None = None) -> None:
     import tyro
     argv = sys.argv[1:] if argv is None else argv
+    desc = __doc__.split("\n\n")[0]
     if not [a for a in argv if a != "--overwrite"]:
-        print("no arguments: running the embedded default (LSTP-Net, single-5, 15 Hz, "
+        print("no arguments: running the embedded default (--recipe demo: LSTP-Net, single-5, 15 Hz, "
               f"{DEMO['total_steps']:,} agent-steps) into runs/default", flush=True)
-        cfg = dataclasses.replace(TrainConfig(), **DEMO, overwrite="--overwrite" in argv)
-    else:
-        cfg = tyro.cli(TrainConfig, args=argv, description=__doc__.split("\n\n")[0])
-    if cfg.recipe and not cfg.resume:
-        if cfg.recipe not in RECIPES:
-            print(f"error: --recipe {cfg.recipe!r} is unknown; allowed: {', '.join(RECIPES)}", file=sys.stderr)
+    cfg = tyro.cli(TrainConfig, args=argv, description=desc)
+    if not cfg.resume:  # the flags start from a recipe (demo unless --recipe says otherwise)
+        name = cfg.recipe or "demo"
+        if name not in RECIPES:
+            print(f"error: --recipe {name!r} is unknown; allowed: {', '.join(RECIPES)}", file=sys.stderr)
             raise SystemExit(2)
-        base = dataclasses.replace(TrainConfig(), **RECIPES[cfg.recipe], recipe=cfg.recipe)
-        cfg = tyro.cli(TrainConfig, args=argv, default=base, description=__doc__.split("\n\n")[0])
+        base = dataclasses.replace(TrainConfig(), **RECIPES[name], recipe=name)
+        cfg = tyro.cli(TrainConfig, args=argv, default=base, description=desc)
     if cfg.resume:
         # the run's saved config, with the flags given now on top of it
         try:
@@ -523,7 +533,7 @@ def main(argv: list[str] | None = None) -> None:
         except (FileNotFoundError, ValueError) as e:
             print(f"error: {e}", file=sys.stderr)
             raise SystemExit(2)
-        cfg = tyro.cli(TrainConfig, args=argv, default=saved, description=__doc__.split("\n\n")[0])
+        cfg = tyro.cli(TrainConfig, args=argv, default=saved, description=desc)
     try:
         train(cfg, command=" ".join(shlex.quote(a) for a in ["python", "-m", "lstp_jax.train"] + argv))
     except RunExistsError as e:

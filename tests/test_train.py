@@ -298,3 +298,20 @@ def test_resume_refuses_a_changed_non_schedule_field(finished_run, tmp_path, cap
     name = flag.lstrip("-").split(".")[0].replace("-", "_")
     assert f"--{name.replace('_', '-')}" in err and "differs" in err and "Traceback" not in err
     assert _snapshot(run) == before
+
+
+def test_flags_start_from_the_demo_recipe_unless_told(monkeypatch, tmp_path):
+    """`--seed 1` alone is the demo with another seed (15 Hz, its step budget), not the spec's
+    60 Hz; --recipe spec gives the TrainConfig defaults; an unknown recipe is refused."""
+    import lstp_jax.train as T
+    seen = []
+    monkeypatch.setattr(T, "train", lambda cfg, **kw: seen.append(cfg))
+    T.main(["--seed", "1", "--out", str(tmp_path / "a")])
+    T.main(["--recipe", "spec", "--out", str(tmp_path / "b")])
+    T.main(["--recipe", "lstp-nav", "--ppo.lr", "3e-4", "--out", str(tmp_path / "c")])
+    demo, spec, rec = seen
+    assert demo.control_hz == 15.0 and demo.total_steps == T.DEMO["total_steps"] and demo.seed == 1
+    assert spec.control_hz == TrainConfig().control_hz == 60.0 and spec.total_steps == TrainConfig().total_steps
+    assert rec.num_envs == 128 and rec.ppo.rollout_len == 32 and rec.ppo.lr == 3e-4 and rec.recipe == "lstp-nav"
+    with pytest.raises(SystemExit):
+        T.main(["--recipe", "nope"])
