@@ -19,7 +19,6 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -30,42 +29,33 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+from benchmarks.common import machine_info  # noqa: E402
 from lstp_jax import evaluate as ev  # noqa: E402
-
-try:  # shared helpers of the benchmarks (another developer's file), if present
-    from benchmarks import common as _common  # type: ignore  # noqa: E402
-except Exception:  # pragma: no cover - optional
-    _common = None
+from lstp_jax.policies import PolicySpec, resolve_policy  # noqa: E402
+from lstp_jax.protocols import episode_keys, eval_config, sample_scenes  # noqa: E402
 
 
 def machine() -> str:
-    if _common is not None and hasattr(_common, "machine_info"):
-        try:
-            info = _common.machine_info()
-            return info if isinstance(info, str) else json.dumps(info, sort_keys=True, default=str)
-        except Exception:
-            pass
-    return (f"{platform.node()} {platform.machine()} {os.cpu_count()} cpu, jax {jax.__version__} "
-            f"{jax.default_backend()}, load {os.getloadavg()[0]:.1f}")
+    return json.dumps(machine_info(), sort_keys=True, default=str)
 
 
-def policy_spec(name: str) -> ev.PolicySpec:
+def policy_spec(name: str) -> PolicySpec:
     if name == "orca":
-        return ev.resolve_policy("orca")
+        return resolve_policy("orca")
     from lstp_jax.networks import init_params, make_network, network_kwargs
     from lstp_jax.config import preset
     net = make_network(name, **network_kwargs(preset("single-30")))
     params = init_params(net, jax.random.PRNGKey(0))
     label = {"lstp": "LSTP-Net", "gru": "GRU policy", "linear": "Linear policy", "cnn": "CNN policy"}[name]
-    return ev.PolicySpec(label=f"{label} (random init)", kind=name, params=params, net=net)
+    return PolicySpec(label=f"{label} (random init)", kind=name, params=params, net=net)
 
 
-def bench(spec: ev.PolicySpec, protocol: str, batch_agents: int, chunk: int, rounds: int) -> dict:
-    cfg = ev.eval_config(protocol, spec.config)
+def bench(spec: PolicySpec, protocol: str, batch_agents: int, chunk: int, rounds: int) -> dict:
+    cfg = eval_config(protocol, spec.config)
     a = cfg.world.num_agents
     e = max(1, batch_agents // a)
-    keys = ev.episode_keys(0, range(e))
-    scenes, _ = ev.sample_scenes(cfg, keys)
+    keys = episode_keys(0, range(e))
+    scenes, _ = sample_scenes(cfg, keys)
     runner = ev._runner(spec, cfg, False, chunk)
     state0, obs0 = runner.reset(keys, scenes)
     z = jnp.zeros((e, a), bool)

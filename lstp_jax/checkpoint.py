@@ -38,6 +38,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from .cli import json_default
 from .config import Config
 
 
@@ -85,7 +86,7 @@ def save(run_dir: str | Path, update: int, params: Any, runner: Any, meta: dict,
         meta["runner_sha256"] = tree_sha256(runner)
         ck.save(tmp / "runner", runner)
     ck.wait_until_finished()
-    (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True, default=_json_default))
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True, default=json_default))
     if final.exists():
         shutil.rmtree(final)
     os.rename(tmp, final)  # atomic on one file system
@@ -176,18 +177,6 @@ def _alive(pid: int) -> bool:
     except (PermissionError, OSError):
         return True
     return True
-
-
-def _json_default(o):
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o)}")
 
 
 def latest(path: str | Path) -> Path:

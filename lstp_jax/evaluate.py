@@ -14,16 +14,11 @@ policy (``policy``, ``protocol``, ``trials``, ``SR``, ``CR``, ``TR`` in percent,
 reported (exit code 2, naming the path) before any work starts. Python API:
 ``evaluate_policy(policy_or_path, protocol, episodes, seed, ...) -> dict``.
 
-Protocols
----------
-``table1``: the ``single-30`` world (1 agent, 30 obstacles, 8 x 8 m), 1000 episodes.
-``table2``: the ``multi-10`` world (10 agents, 35 obstacles, 10 x 10 m), 100 episodes.
-T_max = 2500 steps at 60 Hz, i.e. a time limit of 41.67 s.
-``table1-orig`` / ``table2-orig``: the original code's test worlds (``test.py`` with
-``env_sim/my_env.py`` of ``xrdiao/LSTP-Nav``), which are not the spec's: 30 (35) obstacle centres
-uniform in 20 x 20 m, 1 (10) robots evenly spaced on a circle of radius 17 m facing the centre,
-each crossing to the antipodal point (``layout="circle"``); the spec's 0.1 m arrival radius (the
-code's was 2.3 m) and a 120 s limit (the code's: 500 s), 1000 agent-trials as in the spec.
+Protocols, evaluation configs, episode keys and scene sampling are in ``lstp_jax.protocols``
+(seeds disjoint from training: ``PRNGKey(10_000 + seed)``; an episode's result depends only on
+(seed, episode, policy), not on the batching, and every policy of one command sees the same
+scenes); policy resolution and actors in ``lstp_jax.policies``. This module is the evaluation
+loop (the slot-refill scheduler) and its command line.
 
 Which environment a policy is evaluated in
 ------------------------------------------
@@ -38,16 +33,6 @@ sees exact positions, velocities (from the state's yaw and measured speed), goal
 geometry. The replay ring buffer is cut to one slot in evaluation (it is unused there; this only
 saves memory).
 
-Seeds (disjoint from training)
-------------------------------
-Training uses ``PRNGKey(seed)`` with small seeds. Evaluation derives everything from
-``base = PRNGKey(10_000 + seed)`` (``EVAL_SEED_BASE``): episode e uses ``k = fold_in(base, e)``;
-its scene is drawn from ``fold_in(fold_in(k, 0), attempt)`` (attempt 0, 1, ... until the
-placement constraints are met), its reset noise from ``fold_in(k, 1)`` and the step at time t from
-``fold_in(fold_in(k, 2), t)`` (split into the simulator's key and the action-sampling key).
-So an episode's result depends only on (seed, episode, policy), not on the batching, and every
-policy of one command sees the same scenes.
-
 How it runs
 -----------
 A batch of episode slots (``batch_agents // num_agents`` episodes) is advanced by one jitted
@@ -59,14 +44,12 @@ Deterministic actions (the Gaussian mean) by default; ``--stochastic`` samples.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import os
 import shlex
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -75,205 +58,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import metrics
-from .checkpoint import CheckpointError, LoadedPolicy
-from .config import Config, preset
-from .dynamics import command_from_action
+from .checkpoint import CheckpointError
+from .cli import bad_counts, cli_fail, code_version, json_default
+from .config import Config
 from .env import NavEnv
-from .orca import OrcaConfig, orca_command
-from .ppo import flat_inputs
-from .scenario import ScenarioError, load_scenario, sample_scene
+from .policies import PolicySpec, make_actor, resolve_policy
+from .protocols import EVAL_SEED_BASE, PROTOCOLS, Protocol, episode_keys, eval_config, get_protocol, \
+    sample_scenes, table_notes
+from .scenario import ScenarioError, load_scenario
 from .types import Scene
-
-EVAL_SEED_BASE = 10_000
-"""Evaluation root key = PRNGKey(EVAL_SEED_BASE + seed) (training uses PRNGKey(seed))."""
-
-MAX_SCENE_ATTEMPTS = 32
-
-
-@dataclass(frozen=True)
-class Protocol:
-    name: str
-    preset: str
-    episodes: int
-    title: str
-    max_steps: int = 2500  # T_max in steps at the reference rate
-    hz: float = 60.0  # reference control rate of T_max and of the paper's AS
-    note: str = ""  # printed under the protocol's tables
-
-    @property
-    def max_seconds(self) -> float:
-        return self.max_steps / self.hz
-
-
-_ORIG_NOTE = ("* (orig code) rows: the original code's own result files for this world "
-              "(artifacts/data/*.json of xrdiao/LSTP-Nav), arrival radius 2.3 m (here 0.1 m), limit 500 s, "
-              "AS in its 40 Hz steps; (paper) rows: the paper's tables, which the paper says were "
-              "measured in 8×8 m / 10×10 m (the `table1` / `table2` protocols).")
-
-PROTOCOLS: dict[str, Protocol] = {
-    "table1": Protocol("table1", "single-30", 1000, "Table I: 1 agent, 30 obstacles, 8×8 m"),
-    "table2": Protocol("table2", "multi-10", 100, "Table II: 10 agents, 35 obstacles, 10×10 m"),
-    # the original code's test set-ups (obstacles in 20 x 20 m, robots crossing a circle of
-    # radius 17 m; its limit was 20000 steps at 40 Hz = 500 s, here 120 s)
-    "table1-orig": Protocol("table1-orig", "orig-single-30", 1000,
-                            "Table I, original code's world: 1 agent crossing 30 obstacles in 20×20 m (circle r = 17 m)",
-                            max_steps=7200, note=_ORIG_NOTE),
-    "table2-orig": Protocol("table2-orig", "orig-multi-10", 100,
-                            "Table II, original code's world: 10 agents swapping across a circle (r = 17 m), "
-                            "35 obstacles in 20×20 m", max_steps=7200, note=_ORIG_NOTE),
-}
-
-
-def get_protocol(protocol: str | Protocol) -> Protocol:
-    if isinstance(protocol, Protocol):
-        return protocol
-    if protocol not in PROTOCOLS:
-        raise ValueError(f"unknown protocol {protocol!r}; known: {', '.join(PROTOCOLS)}")
-    return PROTOCOLS[protocol]
-
-
-def eval_config(protocol: str | Protocol, base: Config | None = None, max_steps: int | None = None) -> Config:
-    """The evaluation config: ``base``'s settings (default: the protocol preset's) with the
-    protocol preset's world, T_max in ``base``'s control steps, evaluation mode.
-
-    ``max_steps`` overrides T_max, counted in steps at the protocol's reference rate (60 Hz);
-    the time limit in seconds is what is kept across control rates.
-    """
-    proto = get_protocol(protocol)
-    ref = preset(proto.preset)
-    base = ref if base is None else base
-    seconds = (proto.max_steps if max_steps is None else int(max_steps)) / proto.hz
-    steps = max(1, int(round(seconds / base.robot.dt)))
-    cfg = dataclasses.replace(
-        base, name=ref.name, world=ref.world,
-        episode=dataclasses.replace(base.episode, max_steps=steps),
-        replay=dataclasses.replace(base.replay, buffer_len=1))
-    return cfg.eval_mode().validate()
-
-
-# ------------------------------------------------------------------------------------------
-# policies
-# ------------------------------------------------------------------------------------------
-@dataclass
-class PolicySpec:
-    """What ``evaluate_policy`` needs of a policy: a label, its kind, params, training config."""
-
-    label: str
-    kind: str  # "orca" or a network type (lstp, gru, linear, cnn)
-    config: Config | None = None  # training environment config (None: the protocol preset's)
-    params: Any = None
-    net: Any = None
-    path: str | None = None
-    orca: OrcaConfig | None = None
-
-
-def _run_name(path: Path) -> str:
-    p = Path(path)
-    if p.parent.name == "checkpoints":
-        return f"{p.parent.parent.name}/{p.name}"
-    return p.name
-
-
-def resolve_policy(policy: Any) -> PolicySpec:
-    """``"orca"``, a path (run or checkpoint folder), a ``LoadedPolicy`` or a ``PolicySpec``.
-
-    Raises ``CheckpointError`` (naming the path) for a checkpoint that is missing or broken."""
-    if isinstance(policy, PolicySpec):
-        return policy
-    if isinstance(policy, OrcaConfig):
-        return PolicySpec(label="NH-ORCA", kind="orca", orca=policy)
-    if isinstance(policy, str) and policy.lower() in ("orca", "nh-orca"):
-        return PolicySpec(label="NH-ORCA", kind="orca")
-    if isinstance(policy, LoadedPolicy):
-        lp = policy
-    else:
-        from .checkpoint import load
-        lp = load(policy)
-    label = f"{metrics.POLICY_LABELS.get(lp.policy, lp.policy)} ({_run_name(lp.path)})"
-    try:
-        net = lp.network()
-    except Exception as e:  # unknown policy type or kwargs
-        raise CheckpointError(f"checkpoint {str(lp.path)!r}: cannot build its network ({e})") from None
-    return PolicySpec(label=label, kind=lp.policy, config=lp.config, params=lp.params, net=net,
-                      path=str(lp.path))
-
-
-def make_actor(spec: PolicySpec, cfg: Config, stochastic: bool = False) -> Callable:
-    """``act(params, keys (E,), state, obs) -> cmd (E, A, 2)`` physical (v, w) commands."""
-    rb = cfg.robot
-    if spec.kind == "orca":
-        ocfg = (spec.orca or OrcaConfig(time_step=rb.dt)).validate()
-
-        def act(params, keys, state, obs):
-            vxy = state.vel[..., :1] * jnp.stack([jnp.cos(state.yaw), jnp.sin(state.yaw)], -1)
-
-            def one(s, v):
-                return orca_command(s.pos, s.yaw, v, s.goal, s.active, s.scene.obstacles, rb.radius,
-                                    rb.v_max, rb.w_max, ocfg)
-
-            return jax.vmap(one)(state, vxy)
-
-        return act
-
-    net = spec.net
-
-    def act(params, keys, state, obs):
-        e, a = state.pos.shape[:2]
-        scans, st = flat_inputs(obs)
-        mean, log_std, _ = net.apply(params, scans, st)
-        mean = mean.reshape(e, a, 2)
-        if stochastic:
-            noise = jax.vmap(lambda k: jax.random.normal(k, (a, 2)))(keys)
-            mean = mean + jnp.exp(log_std) * noise
-        return command_from_action(mean, rb.v_max, rb.w_max)
-
-    return act
-
-
-# ------------------------------------------------------------------------------------------
-# the batched runner
-# ------------------------------------------------------------------------------------------
-def episode_keys(seed: int, episodes: Sequence[int]) -> jax.Array:
-    """Raw PRNG keys of the evaluation episodes (see the module docstring)."""
-    base = jax.random.PRNGKey(EVAL_SEED_BASE + int(seed))
-    return jax.vmap(lambda e: jax.random.fold_in(base, e))(jnp.asarray(np.asarray(episodes, np.int32)))
-
-
-_SCENE_FNS: dict = {}
-
-
-def sample_scenes(cfg: Config, keys: jax.Array, batch: int = 256) -> tuple[Scene, np.ndarray]:
-    """One valid scene per episode key (re-drawn with the next attempt key until ``ok``);
-    returns the stacked scenes and the attempts used per episode."""
-    if cfg not in _SCENE_FNS:
-        _SCENE_FNS[cfg] = jax.jit(jax.vmap(lambda k, att: sample_scene(
-            jax.random.fold_in(jax.random.fold_in(k, 0), att), cfg)))
-    fn = _SCENE_FNS[cfg]
-    n = keys.shape[0]
-    parts = []
-    attempts_all = []
-    for lo in range(0, n, batch):
-        k = keys[lo:lo + batch]
-        m = k.shape[0]
-        if m < batch and n > batch:  # keep one compiled shape
-            k = jnp.concatenate([k, jnp.broadcast_to(k[:1], (batch - m,) + k.shape[1:])], 0)
-        att = np.zeros(k.shape[0], np.int32)
-        scenes = fn(k, jnp.asarray(att))
-        ok = np.asarray(scenes.ok)
-        while not ok[:m].all():
-            if att.max() >= MAX_SCENE_ATTEMPTS:
-                raise ScenarioError(f"could not place the agents of {int((~ok[:m]).sum())} evaluation "
-                                    f"scene(s) in {MAX_SCENE_ATTEMPTS} attempts ({cfg.name} world)")
-            att = np.where(ok, att, att + 1).astype(np.int32)
-            again = fn(k, jnp.asarray(att))
-            sel = jnp.asarray(~ok)
-            scenes = jax.tree.map(lambda new, old: jnp.where(sel.reshape((-1,) + (1,) * (old.ndim - 1)), new, old),
-                                  again, scenes)
-            ok = np.asarray(scenes.ok)
-        parts.append(jax.tree.map(lambda x: x[:m], scenes))
-        attempts_all.append(att[:m])
-    scenes = jax.tree.map(lambda *xs: jnp.concatenate(xs, 0), *parts) if len(parts) > 1 else parts[0]
-    return scenes, np.concatenate(attempts_all)
 
 
 class _Runner:
@@ -471,30 +264,6 @@ def evaluate_policy(policy: Any, protocol: str | Protocol = "table1", episodes: 
     return out
 
 
-def table_notes(results: Sequence[dict], proto: Protocol) -> list[str]:
-    notes = []
-    for r in results:
-        hz = r["control_hz"]
-        if abs(hz - proto.hz) > 1e-6:
-            notes.append(f"* {r['policy']}: evaluated at its training control rate {hz:.4g} Hz "
-                         f"(T_max = {r['max_steps']} steps = {r['max_seconds']:.2f} s); its AS is in "
-                         f"{hz:.4g} Hz steps ({r['AS_s']:.2f} s = {r['AS_60hz']:.1f} steps at {proto.hz:.0f} Hz).")
-    if results:
-        r0 = results[0]
-        nets = any(r["policy_type"] != "orca" for r in results)
-        det = ""
-        if nets:
-            det = (" learned policies act deterministically (Gaussian mean);" if r0["deterministic"]
-                   else " learned policies sample their actions (--stochastic);")
-        notes.append(f"* {r0['protocol']}: {r0['episodes']} episodes x {r0['agents']} agent(s), "
-                     f"T_max = {r0['max_seconds']:.2f} s ({r0['max_steps']} steps at {r0['control_hz']:.4g} Hz),"
-                     f"{det} seed {r0['seed']} (eval key {r0['eval_key']}); SR/CR/TR in % with 95 % Wilson "
-                     f"intervals, AS = mean steps of the successes.")
-    if proto.note:
-        notes.append(proto.note)
-    return notes
-
-
 def _scenario_files(path: str | Path) -> list[Path]:
     p = Path(path)
     if p.is_dir():
@@ -588,61 +357,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for _, results in all_results for r in results]
         doc = {"protocol": proto.name, "scenario": args.scenario, "command": cmd, "code": code,
                "results": flat}
-        Path(args.json).write_text(json.dumps(metrics.strict_json(doc), indent=1, default=_json_default, allow_nan=False))
+        Path(args.json).write_text(json.dumps(metrics.strict_json(doc), indent=1, default=json_default, allow_nan=False))
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
-
-
-def code_version() -> dict:
-    """The git commit of the package, its uncommitted files, and hashes of the source files
-    that decide the numbers (as they were imported by this process)."""
-    import hashlib
-    import subprocess
-    from . import env as env_mod, geometry, orca
-    root = Path(__file__).resolve().parents[1]
-    out: dict[str, Any] = {}
-    try:
-        out["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                                       timeout=10).stdout.strip() or None
-        st = subprocess.run(["git", "status", "--porcelain", "--", "lstp_jax"], cwd=root, capture_output=True,
-                            text=True, timeout=10).stdout
-        out["dirty"] = sorted(line[3:] for line in st.splitlines() if line.strip())
-    except (OSError, subprocess.SubprocessError):
-        out["commit"], out["dirty"] = None, None
-    for m in (orca, env_mod, geometry):
-        try:
-            out[f"{m.__name__.split('.')[-1]}_sha256"] = hashlib.sha256(Path(m.__file__).read_bytes()).hexdigest()[:16]
-        except OSError:
-            pass
-    return out
-
-
-def cli_fail(msg: str) -> int:
-    """Print ``error: msg`` to stderr; the exit status of a refused command line (2)."""
-    print(f"error: {msg}", file=sys.stderr)
-    return 2
-
-
-def bad_counts(args) -> str | None:
-    """The error for a non-positive ``--episodes`` / ``--max-steps`` (shared with
-    ``pybullet_check.eval``), or None."""
-    if args.episodes is not None and args.episodes < 1:
-        return f"--episodes {args.episodes} is invalid; allowed: >= 1"
-    if args.max_steps is not None and args.max_steps < 1:
-        return f"--max-steps {args.max_steps} is invalid; allowed: >= 1"
-    return None
-
-
-def _json_default(o):
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    return str(o)
 
 
 if __name__ == "__main__":

@@ -126,14 +126,14 @@ def shortest_paths(obs: Obstacles, starts: np.ndarray, goals: np.ndarray, config
 def protocol_paths(protocol: str, episodes: int | None = None, seed: int = 0, res: float = 0.02,
                    progress: bool = True) -> dict:
     """Shortest-path lengths of every agent-trial of an evaluation protocol."""
-    from . import evaluate as ev
-    proto = ev.get_protocol(protocol)
-    cfg = ev.eval_config(proto)
+    from .protocols import episode_keys, eval_config, get_protocol, sample_scenes
+    proto = get_protocol(protocol)
+    cfg = eval_config(proto)
     if cfg.world.walls or cfg.world.layout != "random":
         raise ValueError(f"protocol {protocol!r}: the planner covers the random layout without walls only")
     n = proto.episodes if episodes is None else episodes
-    keys = ev.episode_keys(seed, range(n))
-    scenes, _ = ev.sample_scenes(cfg, keys)
+    keys = episode_keys(seed, range(n))
+    scenes, _ = sample_scenes(cfg, keys)
     scenes = jax.device_get(scenes)
     rows = []
     it = range(n)

@@ -174,12 +174,13 @@ def summarize(records: Iterable[Mapping[str, Any]], z: float = Z95) -> dict[str,
 # ------------------------------------------------------------------------------------------
 # tables
 # ------------------------------------------------------------------------------------------
-def _fmt(v: float, nd: int = 2) -> str:
+def fmt_number(v: float, nd: int = 2) -> str:
+    """``v`` with ``nd`` decimals; an en dash for None or NaN (the tables' empty cell)."""
     return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
 
 
 def _rate_cell(s: Mapping[str, Any], key: str, intervals: bool) -> str:
-    cell = _fmt(s.get(key))
+    cell = fmt_number(s.get(key))
     ci = s.get(f"{key}_ci")
     if intervals and ci is not None and not any(isinstance(c, float) and math.isnan(c) for c in ci):
         cell += f" [{ci[0]:.1f}, {ci[1]:.1f}]"
@@ -199,13 +200,13 @@ def markdown_table(summaries: Sequence[Mapping[str, Any]], title: str | None = N
     lines = [head, "|---|---|---|---|---|---|"]
     for s in summaries:
         lines.append(f"| {s['policy']} | {_rate_cell(s, 'SR', intervals)} | {_rate_cell(s, 'CR', intervals)} | "
-                     f"{_rate_cell(s, 'TR', intervals)} | {_fmt(s.get('AS'))} | {s.get('trials', '')} |")
+                     f"{_rate_cell(s, 'TR', intervals)} | {fmt_number(s.get('AS'))} | {s.get('trials', '')} |")
     for label, table in ([("paper", paper)] if paper else []) + list(references):
         names = [n for n in table if any(str(s["policy"]).startswith(n) for s in summaries)] or list(table)
         for name in names:
             p = table[name]
-            lines.append(f"| {name} ({label}) | {_fmt(p['SR'])} | {_fmt(p['CR'])} | {_fmt(p['TR'])} | "
-                         f"{_fmt(p['AS'])} | {int(p.get('trials', 1000))} |")
+            lines.append(f"| {name} ({label}) | {fmt_number(p['SR'])} | {fmt_number(p['CR'])} | {fmt_number(p['TR'])} | "
+                         f"{fmt_number(p['AS'])} | {int(p.get('trials', 1000))} |")
     out = "\n".join(lines)
     if notes:
         out += "\n\n" + "\n".join(f"{n}" for n in notes)

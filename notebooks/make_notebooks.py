@@ -104,7 +104,7 @@ RESULTS = notebook(
         "rows = [r for p in EVAL_JSONS if Path(p).is_file() for r in summaries(p)]\n"
         "print(len(rows), 'policy rows from', [p for p in EVAL_JSONS if Path(p).is_file()])",
         "## Tables beside the paper (and, for the `-orig` worlds, the original code's result files)",
-        "from lstp_jax.evaluate import PROTOCOLS\n"
+        "from lstp_jax.protocols import PROTOCOLS\n"
         "present = [p for p in PROTOCOLS if any(r.get('protocol') == p for r in rows)]\n"
         "for protocol in present:\n"
         "    ours = [r for r in rows if r.get('protocol') == protocol]\n"

@@ -7,9 +7,9 @@
         [--no-progress]
 
 Both simulators run the SAME scenes: episode e of seed S is the scene that
-``lstp_jax.evaluate`` draws for it (``episode_keys`` / ``sample_scenes``), or the ``--scenario``
-JSON file for every episode. The surrogate side is ``lstp_jax.evaluate.evaluate_policy``
-(when that module is missing, a NavEnv evaluation-mode loop here); the PyBullet side is
+``lstp_jax.evaluate`` draws for it (``lstp_jax.protocols.episode_keys`` / ``sample_scenes``), or the ``--scenario``
+JSON file for every episode. The surrogate side is ``lstp_jax.evaluate.evaluate_policy``; the
+PyBullet side is
 ``run_bullet_episode``: the scene rebuilt by ``pybullet_check.world.BulletWorld``, LiDAR by one
 ``rayTestBatch`` per control step, and exactly the surrogate's observation / action path:
 
@@ -49,18 +49,22 @@ import sys
 import time
 from functools import partial
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lstp_jax import sensor
+from lstp_jax import metrics, sensor
+from lstp_jax.checkpoint import CheckpointError
+from lstp_jax.cli import bad_counts, cli_fail, code_version
 from lstp_jax.config import Config, preset
 from lstp_jax.dynamics import command_from_action
+from lstp_jax.evaluate import evaluate_policy
 from lstp_jax.geometry import clearance
-from lstp_jax.evaluate import bad_counts, cli_fail
-from lstp_jax.metrics import strict_json, wilson_interval
+from lstp_jax.metrics import OUTCOMES, fmt_number, outcomes_from_flags, strict_json
+from lstp_jax.policies import PolicySpec, resolve_policy
+from lstp_jax.protocols import EVAL_SEED_BASE, PROTOCOLS, episode_keys, eval_config, get_protocol, sample_scenes
 from lstp_jax.types import Scene
 
 from .robot import RobotParams
@@ -76,21 +80,7 @@ except ModuleNotFoundError as _e:  # the extra is optional: say so in --help and
     BulletWorld = None
     _PYBULLET_ERROR = PYBULLET_MISSING
 
-try:  # the surrogate's evaluation module (another developer's; optional)
-    from lstp_jax import evaluate as _lev
-    from lstp_jax import metrics as _metrics
-    _HAVE_EVALUATE = all(hasattr(_lev, n) for n in ("evaluate_policy", "eval_config", "episode_keys",
-                                                    "sample_scenes", "resolve_policy", "PROTOCOLS"))
-except Exception:  # pragma: no cover - depends on the tree
-    _lev = None
-    _metrics = None
-    _HAVE_EVALUATE = False
-
-OUTCOMES = ("success", "collision", "trap")
 DEFAULT_TRIALS = 200
-PROTOCOL_PRESETS = ({name: p.preset for name, p in _lev.PROTOCOLS.items()} if _HAVE_EVALUATE
-                    else {"table1": "single-30", "table2": "multi-10"})
-EVAL_SEED_BASE = 10_000
 
 
 class EvalError(RuntimeError):
@@ -98,58 +88,18 @@ class EvalError(RuntimeError):
 
 
 # ------------------------------------------------------------------------------------------
-# policies and configs
+# policies and scenes
 # ------------------------------------------------------------------------------------------
-@dataclasses.dataclass
-class Policy:
-    """What both simulators need of a policy."""
-
-    label: str
-    kind: str  # "orca" or a network type
-    config: Config | None  # training environment config (None: the protocol preset's)
-    params: Any = None
-    net: Any = None
-    path: str | None = None
-    spec: Any = None  # lstp_jax.evaluate.PolicySpec when available
-
-
-def load_policy(name: str) -> Policy:
+def load_policy(name: str) -> PolicySpec:
     """``orca`` or a run / checkpoint folder; raises EvalError naming the path."""
     if name.lower() in ("orca", "nh-orca"):
-        spec = _lev.resolve_policy("orca") if _HAVE_EVALUATE else None
-        return Policy(label="NH-ORCA", kind="orca", config=None, spec=spec)
-    p = Path(name)
-    if not p.exists():
+        return resolve_policy("orca")
+    if not Path(name).exists():
         raise EvalError(f"checkpoint {name!r} does not exist")
-    from lstp_jax.checkpoint import CheckpointError, load
     try:
-        lp = load(p)
-        net = lp.network()
+        return resolve_policy(Path(name))
     except (CheckpointError, ValueError, TypeError) as e:
         raise EvalError(f"cannot load checkpoint {name!r}: {e}") from None
-    spec = None
-    if _HAVE_EVALUATE:
-        try:
-            spec = _lev.resolve_policy(lp)
-        except Exception as e:  # pragma: no cover
-            raise EvalError(f"cannot load checkpoint {name!r}: {e}") from None
-    label = spec.label if spec is not None else f"{lp.policy} ({lp.path.name})"
-    return Policy(label=label, kind=lp.policy, config=lp.config, params=lp.params, net=net,
-                  path=str(lp.path), spec=spec)
-
-
-def eval_config(protocol: str, base: Config | None, max_steps: int | None) -> Config:
-    """The evaluation config: ``base``'s settings with the protocol's world, eval mode (as
-    ``lstp_jax.evaluate.eval_config``; T_max kept in seconds, ``max_steps`` counted at 60 Hz)."""
-    if _HAVE_EVALUATE:
-        return _lev.eval_config(protocol, base, max_steps)
-    ref = preset(PROTOCOL_PRESETS[protocol])
-    base = ref if base is None else base
-    seconds = (2500 if max_steps is None else int(max_steps)) / 60.0
-    steps = max(1, int(round(seconds / base.robot.dt)))
-    cfg = dataclasses.replace(base, name=ref.name, world=ref.world,
-                              episode=dataclasses.replace(base.episode, max_steps=steps))
-    return cfg.eval_mode().validate()
 
 
 def episode_scenes(cfg: Config, seed: int, episodes: int, scenario: str | None) -> list[Scene]:
@@ -158,32 +108,18 @@ def episode_scenes(cfg: Config, seed: int, episodes: int, scenario: str | None) 
         from lstp_jax.scenario import load_scene
         sc = load_scene(scenario, cfg)
         return [sc] * episodes
-    if _HAVE_EVALUATE:
-        keys = _lev.episode_keys(seed, list(range(episodes)))
-        scenes, _ = _lev.sample_scenes(cfg, keys)
-        return [jax.tree.map(lambda x: x[i], scenes) for i in range(episodes)]
-    from lstp_jax.scenario import sample_scene
-    base = jax.random.PRNGKey(EVAL_SEED_BASE + seed)
-    out = []
-    for e in range(episodes):
-        k = jax.random.fold_in(base, e)
-        for att in range(32):
-            sc = sample_scene(jax.random.fold_in(jax.random.fold_in(k, 0), att), cfg)
-            if bool(sc.ok):
-                break
-        out.append(sc)
-    return out
+    keys = episode_keys(seed, list(range(episodes)))
+    scenes, _ = sample_scenes(cfg, keys)
+    return [jax.tree.map(lambda x: x[i], scenes) for i in range(episodes)]
 
 
-def make_bullet_actor(policy: Policy, cfg: Config) -> Callable:
+def make_bullet_actor(policy: PolicySpec, cfg: Config) -> Callable:
     """``act(frames (A,F,B), vel (A,2), pos, yaw, vxy, goal, active, obstacles) -> cmd (A, 2)``
     physical (v, w), jitted; the goal features are ``lstp_jax.sensor.goal_features`` of (pos, yaw)."""
     rb, gclip = cfg.robot, cfg.lidar.goal_clip
     if policy.kind == "orca":
         from lstp_jax.orca import OrcaConfig, orca_command
-        ocfg = OrcaConfig(time_step=rb.dt)
-        if policy.spec is not None and getattr(policy.spec, "orca", None) is not None:
-            ocfg = policy.spec.orca
+        ocfg = policy.orca if policy.orca is not None else OrcaConfig(time_step=rb.dt)
 
         @jax.jit
         def act_orca(frames, vel, pos, yaw, vxy, goal, active, obstacles):
@@ -276,98 +212,38 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
 # ------------------------------------------------------------------------------------------
 # the surrogate side
 # ------------------------------------------------------------------------------------------
-def surrogate_results(policy: Policy, protocol: str, cfg: Config, scenes: list[Scene], seed: int,
-                      scenario: str | None, max_steps: int | None, progress: bool) -> dict:
-    """Per-trial (E, A) arrays of the surrogate on the same scenes."""
-    n = len(scenes)
-    if _HAVE_EVALUATE:
-        pol = policy.spec if policy.spec is not None else "orca"
-        r = _lev.evaluate_policy(pol, protocol, n, seed, max_steps=max_steps, scenario=scenario,
-                                 progress=progress, with_records=True)
-        a = r["agents"]
-        arrived = np.zeros((n, a), bool)
-        collided = np.zeros((n, a), bool)
-        steps = np.zeros((n, a), np.int32)
-        for rec in r["records"]:
-            e, i = rec["episode"], rec["agent"]
-            arrived[e, i] = rec["outcome"] == "success"
-            collided[e, i] = rec["outcome"] == "collision"
-            steps[e, i] = rec["steps"]
-        return {"arrived": arrived, "collided": collided, "steps": steps, "via": "lstp_jax.evaluate.evaluate_policy"}
-    return _surrogate_fallback(policy, cfg, scenes, seed)
-
-
-def _surrogate_fallback(policy: Policy, cfg: Config, scenes: list[Scene], seed: int) -> dict:  # pragma: no cover
-    """NavEnv in evaluation mode, one episode at a time (used when lstp_jax.evaluate is absent)."""
-    from lstp_jax.env import NavEnv
-    from lstp_jax.ppo import flat_inputs
-    env = NavEnv(cfg)
-    rb = cfg.robot
-    if policy.kind == "orca":
-        from lstp_jax.orca import OrcaConfig, orca_command
-        ocfg = OrcaConfig(time_step=rb.dt)
-
-        def act(state, obs):
-            vxy = state.vel[:, :1] * jnp.stack([jnp.cos(state.yaw), jnp.sin(state.yaw)], -1)
-            return orca_command(state.pos, state.yaw, vxy, state.goal, state.active, state.scene.obstacles,
-                                rb.radius, rb.v_max, rb.w_max, ocfg)
-    else:
-        def act(state, obs):
-            scans, st = flat_inputs(obs)
-            mean, _, _ = policy.net.apply(policy.params, scans, st)
-            return command_from_action(mean, rb.v_max, rb.w_max)
-
-    @jax.jit
-    def run(key, scene):
-        state, obs = env.reset_to(jax.random.fold_in(key, 1), scene)
-
-        def step(carry, t):
-            state, obs, arr, col = carry
-            state, obs, _, _, info = env.step_command(jax.random.fold_in(key, 2 + t), state, act(state, obs))
-            return (state, obs, arr | info["arrived"], col | info["collided"]), None
-
-        a = scene.start_pos.shape[0]
-        (state, _, arr, col), _ = jax.lax.scan(step, (state, obs, jnp.zeros(a, bool), jnp.zeros(a, bool)),
-                                               jnp.arange(cfg.episode.max_steps))
-        return arr, col, state.ep_steps
-
-    base = jax.random.PRNGKey(EVAL_SEED_BASE + seed)
-    res = [run(jax.random.fold_in(base, e), sc) for e, sc in enumerate(scenes)]
-    return {"arrived": np.stack([np.asarray(r[0]) for r in res]), "collided": np.stack([np.asarray(r[1]) for r in res]),
-            "steps": np.stack([np.asarray(r[2]) for r in res]), "via": "pybullet_check.eval NavEnv loop"}
+def surrogate_results(policy: PolicySpec, protocol: str, episodes: int, seed: int, scenario: str | None,
+                      max_steps: int | None, progress: bool) -> dict:
+    """Per-trial (E, A) arrays of the surrogate on the same scenes (``evaluate_policy``)."""
+    r = evaluate_policy(policy, protocol, episodes, seed, max_steps=max_steps, scenario=scenario,
+                        progress=progress, with_records=True)
+    a = r["agents"]
+    arrived = np.zeros((episodes, a), bool)
+    collided = np.zeros((episodes, a), bool)
+    steps = np.zeros((episodes, a), np.int32)
+    for rec in r["records"]:
+        e, i = rec["episode"], rec["agent"]
+        arrived[e, i] = rec["outcome"] == "success"
+        collided[e, i] = rec["outcome"] == "collision"
+        steps[e, i] = rec["steps"]
+    return {"arrived": arrived, "collided": collided, "steps": steps, "via": "lstp_jax.evaluate.evaluate_policy"}
 
 
 # ------------------------------------------------------------------------------------------
 # statistics and the table
 # ------------------------------------------------------------------------------------------
-def outcomes(arrived: np.ndarray, collided: np.ndarray) -> np.ndarray:
-    out = np.full(np.shape(arrived), "trap", dtype=object)
-    out[np.asarray(arrived, bool)] = "success"
-    out[np.asarray(collided, bool)] = "collision"
-    return out
-
-
 def summarize(res: dict) -> dict:
-    out = outcomes(res["arrived"], res["collided"]).ravel()
-    steps = np.asarray(res["steps"]).ravel()
-    n = len(out)
-    s: dict[str, Any] = {"trials": n}
-    for key, o in (("SR", "success"), ("CR", "collision"), ("TR", "trap")):
-        k = int((out == o).sum())
-        s[key] = 100.0 * k / n
-        lo, hi = wilson_interval(k, n)
-        s[key + "_ci"] = [100 * lo, 100 * hi]
-    succ = steps[out == "success"]
-    s["AS"] = float(succ.mean()) if len(succ) else math.nan
-    return s
+    """``metrics.summarize`` of per-trial (E, A) ``arrived`` / ``collided`` / ``steps`` arrays."""
+    n = len(np.asarray(res["arrived"]))
+    return metrics.summarize(metrics.make_records(range(n), res["arrived"], res["collided"], res["steps"]))
 
 
 def compare(sur: dict, bul: dict) -> dict:
     """Gaps (PyBullet - surrogate), paired agreement and the outcome confusion matrix."""
     ss, sb = summarize(sur), summarize(bul)
     gap = {k: sb[k] - ss[k] for k in ("SR", "CR", "TR", "AS")}
-    o_s = outcomes(sur["arrived"], sur["collided"]).ravel()
-    o_b = outcomes(bul["arrived"], bul["collided"]).ravel()
+    o_s = outcomes_from_flags(sur["arrived"], sur["collided"]).ravel()
+    o_b = outcomes_from_flags(bul["arrived"], bul["collided"]).ravel()
     conf = {a: {b: int(((o_s == a) & (o_b == b)).sum()) for b in OUTCOMES} for a in OUTCOMES}
     both = (o_s == "success") & (o_b == "success")
     st_s = np.asarray(sur["steps"]).ravel()[both]
@@ -377,18 +253,14 @@ def compare(sur: dict, bul: dict) -> dict:
             "paired_success_steps_gap": float((st_b - st_s).mean()) if both.any() else math.nan}
 
 
-def _f(v: float, nd: int = 2) -> str:
-    return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
-
-
 def markdown(cmp: dict, title: str) -> str:
     ss, sb, g = cmp["surrogate"], cmp["pybullet"], cmp["gap"]
     lines = [f"### {title}", "", "| metric | surrogate | PyBullet | gap (PyBullet − surrogate) |", "|---|---|---|---|"]
     for k in ("SR", "CR", "TR"):
-        lines.append(f"| {k} % | {_f(ss[k])} [{ss[k + '_ci'][0]:.1f}, {ss[k + '_ci'][1]:.1f}] | "
-                     f"{_f(sb[k])} [{sb[k + '_ci'][0]:.1f}, {sb[k + '_ci'][1]:.1f}] | {g[k]:+.2f} |")
+        lines.append(f"| {k} % | {fmt_number(ss[k])} [{ss[k + '_ci'][0]:.1f}, {ss[k + '_ci'][1]:.1f}] | "
+                     f"{fmt_number(sb[k])} [{sb[k + '_ci'][0]:.1f}, {sb[k + '_ci'][1]:.1f}] | {g[k]:+.2f} |")
     as_gap = "–" if math.isnan(g["AS"]) else f"{g['AS']:+.2f}"
-    lines.append(f"| AS (steps) | {_f(ss['AS'])} | {_f(sb['AS'])} | {as_gap} |")
+    lines.append(f"| AS (steps) | {fmt_number(ss['AS'])} | {fmt_number(sb['AS'])} | {as_gap} |")
     lines.append("")
     lines.append(f"{ss['trials']} agent-trials per simulator on the same scenes; paired outcome agreement "
                  f"{100 * cmp['agreement']:.1f} %; intervals: 95 % Wilson.")
@@ -402,18 +274,16 @@ def markdown(cmp: dict, title: str) -> str:
 # ------------------------------------------------------------------------------------------
 # the command
 # ------------------------------------------------------------------------------------------
-def with_calibrated_dynamics(policy: Policy, protocol: str) -> Policy:
+def with_calibrated_dynamics(policy: PolicySpec, protocol: str) -> PolicySpec:
     """The same policy whose surrogate runs with ``pybullet_check.calibrated_config`` dynamics."""
     from .calibrate import calibrated_config
-    base = policy.config if policy.config is not None else preset(PROTOCOL_PRESETS[protocol])
-    cfg = calibrated_config(base)
-    spec = dataclasses.replace(policy.spec, config=cfg) if policy.spec is not None else None
-    return dataclasses.replace(policy, config=cfg, spec=spec, label=policy.label + " [calibrated surrogate]")
+    base = policy.config if policy.config is not None else preset(get_protocol(protocol).preset)
+    return dataclasses.replace(policy, config=calibrated_config(base), label=policy.label + " [calibrated surrogate]")
 
 
 def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = None, seed: int = 0,
              scenario: str | None = None, max_steps: int | None = None, progress: bool = True,
-             robot: RobotParams = RobotParams(), policy: Policy | None = None,
+             robot: RobotParams = RobotParams(), policy: PolicySpec | None = None,
              surrogate_dynamics: str = "default") -> dict:
     """Both simulators on the same scenes; returns the comparison dict (see ``compare``).
     ``surrogate_dynamics="calibrated"`` runs the surrogate with the PyBullet-calibrated dynamics
@@ -436,7 +306,7 @@ def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = 
         episodes = 1 if scenario is not None else max(1, DEFAULT_TRIALS // a)
     t0 = time.time()
     scenes = episode_scenes(cfg, seed, episodes, scenario)
-    sur = surrogate_results(policy, protocol, cfg, scenes, seed, scenario, max_steps, progress)
+    sur = surrogate_results(policy, protocol, episodes, seed, scenario, max_steps, progress)
     t_sur = time.time() - t0
     actor = make_bullet_actor(policy, cfg)
     bar = None
@@ -469,38 +339,15 @@ def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = 
         "surrogate_dynamics": surrogate_dynamics, "surrogate_dynamics_config": dataclasses.asdict(cfg.dynamics),
         "max_steps": cfg.episode.max_steps, "control_hz": 1.0 / cfg.robot.dt,
         "surrogate_via": sur["via"], "wall_s": {"surrogate": t_sur, "pybullet": t_bul},
-        "pybullet_control_steps": bullet_steps, "robot": robot.to_dict(), "code_version": code_version(),
+        "pybullet_control_steps": bullet_steps, "robot": robot.to_dict(), "code_version": code_version(("lstp_jax", "pybullet_check"), per_file=True),
         "records": [{"episode": e, "agent": i,
-                     "surrogate": str(outcomes(sur["arrived"], sur["collided"])[e, i]),
+                     "surrogate": str(outcomes_from_flags(sur["arrived"], sur["collided"])[e, i]),
                      "surrogate_steps": int(sur["steps"][e, i]),
-                     "pybullet": str(outcomes(bul["arrived"], bul["collided"])[e, i]),
+                     "pybullet": str(outcomes_from_flags(bul["arrived"], bul["collided"])[e, i]),
                      "pybullet_steps": int(bul["steps"][e, i])}
                     for e in range(episodes) for i in range(a)],
     })
     return cmp
-
-
-def code_version() -> dict:
-    """git commit, uncommitted files and source hashes of lstp_jax and pybullet_check (so a result
-    can be matched to the code that produced it: both packages change during development)."""
-    import hashlib
-    import subprocess
-    root = Path(__file__).resolve().parents[1]
-    out: dict[str, Any] = {}
-    try:
-        out["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                                       timeout=10).stdout.strip()
-        st = subprocess.run(["git", "status", "--porcelain", "--", "lstp_jax", "pybullet_check"], cwd=root,
-                            capture_output=True, text=True, timeout=10).stdout
-        out["dirty"] = [ln[3:] for ln in st.splitlines() if ln.strip()]
-    except Exception:  # pragma: no cover - no git
-        pass
-    h = {}
-    for pkg in ("lstp_jax", "pybullet_check"):
-        for f in sorted((root / pkg).glob("*.py")):
-            h[f"{pkg}/{f.name}"] = hashlib.sha256(f.read_bytes()).hexdigest()[:12]
-    out["source_sha256"] = h
-    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -508,7 +355,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  epilog="Needs the pybullet extra: pip install -e '.[pybullet]'"
                                         + ("" if _PYBULLET_ERROR is None else " (not installed here)."))
     ap.add_argument("checkpoint", metavar="CKPT", help="run folder, checkpoint folder, or 'orca'")
-    ap.add_argument("--protocol", choices=sorted(PROTOCOL_PRESETS), default="table2")
+    ap.add_argument("--protocol", choices=sorted(PROTOCOLS), default="table2")
     ap.add_argument("--episodes", type=int, default=None,
                     help=f"episodes (default: {DEFAULT_TRIALS} agent-trials: table1 {DEFAULT_TRIALS}, "
                          f"table2 {DEFAULT_TRIALS // 10}; with --scenario 1)")

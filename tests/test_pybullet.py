@@ -252,9 +252,7 @@ def test_eval_command_one_episode(tiny_ckpt, tmp_path, capsys):
 
 def test_eval_orig_world_starts_on_the_circle(tiny_ckpt, tmp_path, capsys):
     """table1-orig in PyBullet: the same circle scene as the surrogate (start 17 m out)."""
-    from lstp_jax.evaluate import PROTOCOLS
-    from pybullet_check.eval import PROTOCOL_PRESETS, episode_scenes, eval_config, main
-    assert set(PROTOCOL_PRESETS) == set(PROTOCOLS)
+    from pybullet_check.eval import episode_scenes, eval_config, main
     cfg = eval_config("table1-orig", None, 30)
     sc = episode_scenes(cfg, 0, 1, None)[0]
     np.testing.assert_allclose(np.linalg.norm(np.asarray(sc.start_pos), axis=-1), 17.0, rtol=1e-5)

@@ -1,0 +1,68 @@
+"""Helpers shared by the command lines (``lstp_jax.evaluate``, ``pybullet_check.eval``, ...):
+refusing a command line, checking counts, the code version of a result, JSON of numpy values."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+
+def code_version(packages: Sequence[str] = ("lstp_jax",), per_file: bool = False) -> dict:
+    """The git commit, the uncommitted files of ``packages`` (folders of the repository) and
+    hashes of the source files that decide the numbers (as this process imported them):
+    ``orca_sha256``, ``env_sha256``, ``geometry_sha256``; with ``per_file``, also
+    ``source_sha256`` = {"package/file.py": sha256[:12]} of every module of ``packages``."""
+    import hashlib
+    import subprocess
+    from . import env as env_mod, geometry, orca
+    root = Path(__file__).resolve().parents[1]
+    out: dict[str, Any] = {}
+    try:
+        out["commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                       timeout=10).stdout.strip() or None
+        st = subprocess.run(["git", "status", "--porcelain", "--", *packages], cwd=root, capture_output=True,
+                            text=True, timeout=10).stdout
+        out["dirty"] = sorted(line[3:] for line in st.splitlines() if line.strip())
+    except (OSError, subprocess.SubprocessError):
+        out["commit"], out["dirty"] = None, None
+    for m in (orca, env_mod, geometry):
+        try:
+            out[f"{m.__name__.split('.')[-1]}_sha256"] = hashlib.sha256(Path(m.__file__).read_bytes()).hexdigest()[:16]
+        except OSError:
+            pass
+    if per_file:
+        out["source_sha256"] = {f"{pkg}/{f.name}": hashlib.sha256(f.read_bytes()).hexdigest()[:12]
+                                for pkg in packages for f in sorted((root / pkg).glob("*.py"))}
+    return out
+
+
+def cli_fail(msg: str) -> int:
+    """Print ``error: msg`` to stderr; the exit status of a refused command line (2)."""
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
+def bad_counts(args) -> str | None:
+    """The error for a non-positive ``--episodes`` / ``--max-steps`` (shared with
+    ``pybullet_check.eval``), or None."""
+    if args.episodes is not None and args.episodes < 1:
+        return f"--episodes {args.episodes} is invalid; allowed: >= 1"
+    if args.max_steps is not None and args.max_steps < 1:
+        return f"--max-steps {args.max_steps} is invalid; allowed: >= 1"
+    return None
+
+
+def json_default(o):
+    """``json.dumps(default=...)`` for numpy scalars and arrays and paths; anything else is a
+    TypeError (as ``json`` itself would raise)."""
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o)}")
