@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -63,6 +62,8 @@ def export_policy(policy_name: str, params: Any, env_config: Any, out_dir: str |
     import jax
     import numpy as np
 
+    from lstp_jax.cli import json_default
+    from lstp_jax.metrics import strict_json
     from lstp_jax.networks import POLICIES, init_params, make_network
 
     if policy_name not in POLICIES:
@@ -86,7 +87,7 @@ def export_policy(policy_name: str, params: Any, env_config: Any, out_dir: str |
             raise ValueError(f"parameter {k} has non-finite values")
 
     names = _CNN_LAYERS if policy_name == "cnn" else _LSTP_LAYERS
-    layers = {n: _jsonable(getattr(net, n)) for n in names}
+    layers = {n: getattr(net, n) for n in names}
     spec = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -106,7 +107,7 @@ def export_policy(policy_name: str, params: Any, env_config: Any, out_dir: str |
         "inputs": {"frames": [int(lid.frames), int(lid.beam_count)], "goal": "[distance, heading]",
                    "vel": "[v, w] measured"},
         "control_dt": float(env_config.robot.dt),
-        "step": _jsonable(meta.get("step")),
+        "step": meta.get("step"),
         "config_hash": meta.get("config_hash") or config_hash(env_config),
         "config_name": env_config.name,
         "train_config": env_config.to_dict(),
@@ -117,15 +118,5 @@ def export_policy(policy_name: str, params: Any, env_config: Any, out_dir: str |
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "weights.npz", **flat)
-    (out / "policy.json").write_text(json.dumps(spec, indent=2, default=_jsonable) + "\n")
+    (out / "policy.json").write_text(json.dumps(strict_json(spec), indent=2, default=json_default) + "\n")
     return out
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(y) for y in x]
-    if hasattr(x, "item"):
-        return x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x

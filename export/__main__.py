@@ -19,12 +19,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from export import export_policy
+    from lstp_jax.checkpoint import load
 
-    try:
-        from lstp_jax.checkpoint import load
-    except ImportError as e:  # the checkpoint module is another developer's; say so clearly
-        print(f"error: cannot import lstp_jax.checkpoint ({e})", file=sys.stderr)
-        return 2
     try:
         loaded = load(args.checkpoint)
     except (OSError, ValueError, RuntimeError) as e:  # CheckpointError is a RuntimeError

@@ -55,8 +55,10 @@ def bad_counts(args) -> str | None:
 
 
 def json_default(o):
-    """``json.dumps(default=...)`` for numpy scalars and arrays and paths; anything else is a
+    """``json.dumps(default=...)`` for numpy scalars and arrays and paths (the one such helper); anything else is a
     TypeError (as ``json`` itself would raise)."""
+    if isinstance(o, np.bool_):
+        return bool(o)
     if isinstance(o, np.integer):
         return int(o)
     if isinstance(o, np.floating):

@@ -293,20 +293,17 @@ def disk_gap(points: jax.Array, others: jax.Array, obs: Obstacles, robot_radius:
     return jnp.minimum(d_obs, d_rob)
 
 
-def clearance(pos: jax.Array, obs: Obstacles, robot_radius: float,
-              present: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+def clearance(pos: jax.Array, obs: Obstacles, robot_radius: float) -> tuple[jax.Array, jax.Array]:
     """Clearance of every robot disk: (to obstacles (A,), to other robots (A,)).
 
     Clearance is the gap between the robot's disk and the nearest footprint / robot disk
-    (negative when they overlap). ``present`` (A,) masks robots that count as bodies.
+    (negative when they overlap).
     """
     num_agents = pos.shape[0]
-    if present is None:
-        present = jnp.ones((num_agents,), bool)
     d_obs = jnp.min(footprint_sdf(pos, obs), axis=-1, initial=_BIG) - robot_radius
     dx = pos[:, None, 0] - pos[None, :, 0]
     dy = pos[:, None, 1] - pos[None, :, 1]
     dd = jnp.sqrt(dx * dx + dy * dy)
-    mask = ~jnp.eye(num_agents, dtype=bool) & present[None, :]
+    mask = ~jnp.eye(num_agents, dtype=bool)
     d_rob = jnp.min(jnp.where(mask, dd, _BIG), axis=-1, initial=_BIG) - 2.0 * robot_radius
     return d_obs, d_rob

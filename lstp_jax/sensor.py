@@ -16,10 +16,10 @@ def beam_angles(lidar: LidarConfig) -> jax.Array:
 
 
 def scan(key: jax.Array, pos: jax.Array, yaw: jax.Array, obs: Obstacles, lidar: LidarConfig,
-         robot_radius: float, visible: jax.Array | None = None) -> jax.Array:
+         robot_radius: float) -> jax.Array:
     """Noisy scans (A, B): exact ray casting + clipped Gaussian noise + dropout, in [0, range]."""
-    z = lidar_scan(pos, yaw, obs, beam_angles(lidar), lidar.max_range, robot_radius, visible,
-                   lidar.broad_phase_k)
+    z = lidar_scan(pos, yaw, obs, beam_angles(lidar), lidar.max_range, robot_radius,
+                   broad_phase_k=lidar.broad_phase_k)
     if lidar.noise_std > 0:
         n = jnp.clip(lidar.noise_std * rng.normal(key, 1, z.shape), -lidar.noise_clip, lidar.noise_clip)
         z = z + n

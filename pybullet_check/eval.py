@@ -57,7 +57,7 @@ import numpy as np
 
 from lstp_jax import metrics, sensor
 from lstp_jax.checkpoint import CheckpointError
-from lstp_jax.cli import bad_counts, cli_fail, code_version
+from lstp_jax.cli import bad_counts, cli_fail, code_version, json_default
 from lstp_jax.config import Config, preset
 from lstp_jax.dynamics import command_from_action
 from lstp_jax.evaluate import evaluate_policy
@@ -405,7 +405,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         cmp["command"] = " ".join(shlex.quote(a) for a in ["python", "-m", "pybullet_check.eval"] +
                                   list(argv if argv is not None else sys.argv[1:]))
-        Path(args.json).write_text(json.dumps(strict_json(cmp), indent=1, default=str, allow_nan=False))
+        Path(args.json).write_text(json.dumps(strict_json(cmp), indent=1, default=json_default, allow_nan=False))
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
 

@@ -26,7 +26,6 @@ acceleration, the surrogate's default; wheel-ground friction 1.0 leaves margin b
 from __future__ import annotations
 
 import hashlib
-import math
 import os
 import tempfile
 from dataclasses import asdict, dataclass
@@ -157,18 +156,3 @@ def urdf_path(params: RobotParams = RobotParams()) -> str:
         tmp.write_text(text)
         os.replace(tmp, path)
     return str(path)
-
-
-def wheel_speeds(v, w, params: RobotParams = RobotParams()):
-    """(v, w) -> wheel joint angular speeds (left, right) in rad/s: (v -+ w L/2) / r."""
-    half = 0.5 * params.wheel_separation * w
-    return (v - half) / params.wheel_radius, (v + half) / params.wheel_radius
-
-
-def _check() -> None:  # pragma: no cover - manual sanity print
-    p = RobotParams()
-    print(p.base_inertia, p.effective_rim_mass, p.rim_accel, math.sqrt(p.yaw_inertia_total / p.total_mass))
-
-
-if __name__ == "__main__":  # pragma: no cover
-    _check()

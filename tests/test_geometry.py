@@ -417,12 +417,10 @@ def test_clearance_vs_brute_force():
     rng = np.random.default_rng(9)
     fps = [(KINDS[i % 5], rng.uniform(-4, 4, 2), rng.uniform(0, np.pi)) for i in range(8)]
     pos = rng.uniform(-4, 4, (12, 2))
-    present = np.arange(12) % 5 != 2
-    c_obs, c_rob = clearance(jnp.asarray(pos, jnp.float32), obstacles_of(fps, pad=3), ROBOT_R, jnp.asarray(present))
+    c_obs, c_rob = clearance(jnp.asarray(pos, jnp.float32), obstacles_of(fps, pad=3), ROBOT_R)
     sd = np.stack([np_signed_distance(k, c, y, pos) for k, c, y in fps], -1)
     np.testing.assert_array_less(np.abs(np.asarray(c_obs) - (sd.min(-1) - ROBOT_R)), TOL)
     dd = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
     dd[np.eye(12, dtype=bool)] = np.inf
-    dd[:, ~present] = np.inf
     np.testing.assert_allclose(np.asarray(c_rob), dd.min(-1) - 2 * ROBOT_R, atol=1e-5)
     assert (np.asarray(c_obs) < 0).any() and (np.asarray(c_obs) > 0).any()
