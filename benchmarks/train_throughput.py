@@ -21,15 +21,34 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 
-import jax
-import jax.numpy as jnp
 
-from lstp_jax.config import preset
-from lstp_jax.env import NavEnv
-from lstp_jax.networks import make_network, network_kwargs, param_count
-from lstp_jax.ppo import PPOConfig, Transition, make_train, ppo_loss
+def _early_devices(argv: list[str]) -> int:
+    """The largest ``--devices`` count asked for (read before jax is imported)."""
+    if "--devices" not in argv:
+        return 1
+    vals = []
+    for a in argv[argv.index("--devices") + 1:]:
+        if a.startswith("--"):
+            break
+        vals.append(int(a))
+    return max(vals or [1])
+
+
+if _early_devices(sys.argv[1:]) > 1 and "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    # one XLA host device per core, so that --devices 2 can shard the env batch (data parallel)
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                               f" --xla_force_host_platform_device_count={os.cpu_count() or 1}").strip()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from lstp_jax.config import preset  # noqa: E402
+from lstp_jax.env import NavEnv  # noqa: E402
+from lstp_jax.networks import make_network, network_kwargs, param_count  # noqa: E402
+from lstp_jax.ppo import PPOConfig, Transition, make_train, ppo_loss, shard_runner  # noqa: E402
 
 
 def matmul_rate(n: int = 1024, reps: int = 10) -> float:
@@ -63,13 +82,15 @@ def network_flops(net, params, batch: int = 256) -> tuple[float, float]:
 
 
 def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, updates: int, rate: float,
-          compute_dtype: str = "float32") -> dict:
+          compute_dtype: str = "float32", devices: int = 1) -> dict:
     cfg = preset(preset_name)
     env = NavEnv(cfg)
     net = make_network(policy, compute_dtype=compute_dtype, **network_kwargs(cfg))
     ppo = PPOConfig(rollout_len=rollout_len)
     tr = make_train(env, net, ppo, num_envs)
     runner = tr.init(jax.random.PRNGKey(0))
+    if devices > 1:
+        runner = shard_runner(runner, jax.devices()[:devices])
     samples = rollout_len * num_envs * env.num_agents
     t = time.perf_counter()
     runner, m = tr.update_chunk(runner, 1)
@@ -90,7 +111,7 @@ def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, update
     fwd, bwd = network_flops(make_network(policy, **network_kwargs(cfg)), runner.params)  # float32 FLOPs
     floor_s = samples * (fwd + ppo.epochs * bwd) / rate
     return {
-        "policy": policy, "compute_dtype": compute_dtype, "preset": preset_name, "num_envs": num_envs, "rollout_len": rollout_len,
+        "policy": policy, "compute_dtype": compute_dtype, "devices": devices, "preset": preset_name, "num_envs": num_envs, "rollout_len": rollout_len,
         "samples_per_update": samples, "params": param_count(runner.params),
         "compile_s": first - per_update, "update_s": per_update, "rollout_s": per_rollout,
         "learn_s": per_update - per_rollout, "agent_steps_per_s": samples / per_update,
@@ -109,26 +130,30 @@ def main() -> None:
     ap.add_argument("--compute-dtypes", nargs="+", default=["float32", "bfloat16"],
                     help="network matmul dtypes to time side by side (float32: the exact path of the code "
                          "before mixed precision; bfloat16: the trainer's default)")
+    ap.add_argument("--devices", type=int, nargs="+", default=[1],
+                    help="host-device counts to time side by side (>1: the env batch and the PPO minibatches "
+                         "sharded over XLA host devices, one per core, data parallel; the trainer's --devices)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--quick", action="store_true", help="rollout 64, 1 timed update")
     a = ap.parse_args()
     if a.quick:
         a.rollout_len, a.updates = 64, 1
     rate = matmul_rate()
-    rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, rate, dt)
-            for p in a.policies for dt in a.compute_dtypes]
-    base = {r["policy"]: r["agent_steps_per_s"] for r in rows if r["compute_dtype"] == a.compute_dtypes[0]}
+    rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, rate, dt, d)
+            for p in a.policies for d in a.devices for dt in a.compute_dtypes]
+    base = {r["policy"]: r["agent_steps_per_s"] for r in rows
+            if r["compute_dtype"] == a.compute_dtypes[0] and r["devices"] == a.devices[0]}
     for r in rows:
         r["speedup"] = r["agent_steps_per_s"] / base[r["policy"]]
         r["of_floor"] = r["agent_steps_per_s"] / r["floor_agent_steps_per_s"]
     print(f"\nmachine: {platform.machine()} {os.cpu_count()} cores, jax {jax.__version__} "
           f"{jax.default_backend()}, measured matmul {rate / 1e9:.0f} GFLOP/s; preset {a.preset}, "
           f"{a.num_envs} envs x {a.rollout_len} steps, 3 epochs x 8 minibatches\n")
-    print("| policy | matmul dtype | params | compile s | rollout s | update (GAE+SGD) s | agent-steps/s | "
-          f"x {a.compute_dtypes[0]} | float32 floor agent-steps/s | of floor | train MFLOP/sample |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| policy | matmul dtype | devices | params | compile s | rollout s | update (GAE+SGD) s | agent-steps/s | "
+          f"x {a.compute_dtypes[0]}, {a.devices[0]} device | float32 floor agent-steps/s | of floor | train MFLOP/sample |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['policy']} | {r['compute_dtype']} | {r['params']:,} | {r['compile_s']:.1f} | {r['rollout_s']:.2f} | "
+        print(f"| {r['policy']} | {r['compute_dtype']} | {r['devices']} | {r['params']:,} | {r['compile_s']:.1f} | {r['rollout_s']:.2f} | "
               f"{r['learn_s']:.2f} | {r['agent_steps_per_s']:,.0f} | {r['speedup']:.2f} | "
               f"{r['floor_agent_steps_per_s']:,.0f} | {100 * r['of_floor']:.0f} % | {r['train_flops_per_sample'] / 1e6:.1f} |")
     if a.json:
