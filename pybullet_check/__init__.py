@@ -4,16 +4,12 @@
 * ``world``: a surrogate ``Scene`` rebuilt in PyBullet DIRECT mode (``BulletWorld``);
 * ``lidar``: the surrogate's beams as one ``rayTestBatch`` per control step;
 * ``eval``: ``python -m pybullet_check.eval CKPT`` -- SR / CR / TR / AS in both simulators;
+* ``rollout``: open-loop command sequences, PyBullet and surrogate rollouts, pose errors (shared
+  by ``fidelity`` and ``calibrate``);
 * ``fidelity``: ``python -m pybullet_check.fidelity`` -- open-loop trajectory errors;
 * ``calibrate``: ``python -m pybullet_check.calibrate`` -- fits the surrogate's actuator / slip
-  parameters to PyBullet and writes ``calibrated.json``; ``calibrated_config(base)`` applies it.
+  parameters to PyBullet and writes ``calibrated.json``; ``calibrate.calibrated_config(base)`` applies it.
 
 See ``docs/fidelity.md`` for the measured numbers.
 """
 
-
-def __getattr__(name):  # lazy, so `python -m pybullet_check.calibrate` does not import itself twice
-    if name in ("calibrated_config", "load_calibration"):
-        from . import calibrate
-        return getattr(calibrate, name)
-    raise AttributeError(f"module 'pybullet_check' has no attribute {name!r}")

@@ -5,9 +5,9 @@
     python -m pybullet_check.calibrate [--train 8] [--test 8] [--seconds 10] [--seed 0]
         [--out pybullet_check/calibrated.json] [--json REPORT] [--no-progress]
 
-1. PyBullet rollouts (``pybullet_check.fidelity.bullet_rollout``) of ``--train`` random
+1. PyBullet rollouts (``pybullet_check.rollout.bullet_rollout``) of ``--train`` random
    piecewise-constant command sequences plus the straight (v = 1) and in-place rotation ones.
-2. ``dynamics.wheel_accel_max`` is fitted by Nelder-Mead (numpy, no scipy) on log(accel) to
+2. ``dynamics.wheel_accel_max`` is fitted by Nelder-Mead (``scipy.optimize.minimize``) on log(accel) to
    minimise the mean over sequences and time of |p_pb - p_sur| + 0.1 m/rad x |heading error|
    of the noise-free surrogate. A second fit adds a speed scale s (commands x s) to test whether
    the surrogate needs one; it is reported, and applied only if it lowers the test error (there
@@ -39,18 +39,17 @@ import json
 import math
 import sys
 import time
-from functools import partial
 from pathlib import Path
 from typing import Callable, Sequence
 
-import jax
-import jax.numpy as jnp
 import numpy as np
+from scipy.optimize import minimize
 
-from lstp_jax import dynamics
-from lstp_jax.config import Config, DynamicsConfig, RobotConfig, preset
+from lstp_jax.config import Config, preset
 
 from .robot import RobotParams
+from .rollout import (bullet_rollout, pose_errors, random_commands, rotate, straight, surrogate_batch,
+                      surrogate_rollout, wrap)
 
 CALIBRATION_FILE = Path(__file__).with_name("calibrated.json")
 PRESET_NAME = "pybullet-calibrated"
@@ -82,81 +81,22 @@ def calibrated_config(base: Config, path: str | Path = CALIBRATION_FILE) -> Conf
 
 
 # ------------------------------------------------------------------------------------------
-# the surrogate, batched over sequences, with traced parameters
+# the fit
 # ------------------------------------------------------------------------------------------
-@partial(jax.jit, static_argnames=("robot",))
-def _batch_rollout(cmds, accel, scale, sep, robot: RobotConfig):
-    """Noise-free surrogate poses (N, T+1, 3) and rate-limited wheel commands (N, T, 2)."""
-    dyn = DynamicsConfig(wheel_accel_max=accel, slip_std=0.0, lateral_slip_std=0.0, wheel_separation=sep)
-    key = jax.random.PRNGKey(0)
-
-    def one(c):
-        def f(carry, cmd):
-            wheels, pos, yaw = carry
-            wheels, vel, lat = dynamics.drive(key, wheels, cmd[None] * scale, robot, dyn)
-            pos, yaw = dynamics.arc_pose(pos, yaw, vel, lat, robot.dt)
-            return (wheels, pos, yaw), (jnp.concatenate([pos[0], yaw]), wheels[0])
-
-        init = (jnp.zeros((1, 2)), jnp.zeros((1, 2)), jnp.zeros((1,)))
-        _, (poses, wheels) = jax.lax.scan(f, init, c)
-        return jnp.concatenate([jnp.zeros((1, 3)), poses], 0), wheels
-
-    return jax.vmap(one)(cmds)
-
-
-def surrogate_batch(cmds: np.ndarray, cfg: Config, accel: float, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    p, w = _batch_rollout(jnp.asarray(cmds, jnp.float32), jnp.float32(accel), jnp.float32(scale),
-                          jnp.float32(cfg.dynamics.wheel_separation), cfg.robot)
-    return np.asarray(p, np.float64), np.asarray(w, np.float64)
-
-
 def trajectory_loss(ref: np.ndarray, test: np.ndarray) -> float:
-    pe = np.linalg.norm(test[..., :2] - ref[..., :2], axis=-1)
-    he = np.abs(np.angle(np.exp(1j * (test[..., 2] - ref[..., 2]))))
-    return float(pe.mean() + HEADING_WEIGHT * he.mean())
+    pe, he = pose_errors(ref, test)
+    return float(pe.mean() + HEADING_WEIGHT * np.abs(he).mean())
 
 
-# ------------------------------------------------------------------------------------------
-# Nelder-Mead (numpy)
-# ------------------------------------------------------------------------------------------
 def nelder_mead(f: Callable[[np.ndarray], float], x0: Sequence[float], step: Sequence[float],
                 max_iter: int = 200, xtol: float = 1e-5, ftol: float = 1e-9) -> tuple[np.ndarray, float, int]:
-    """Minimise ``f`` from ``x0`` (initial simplex x0 + step_i e_i); returns (x, f(x), evaluations)."""
+    """``scipy.optimize.minimize(method="Nelder-Mead")`` from the simplex x0, x0 + step_i e_i;
+    returns (x, f(x), evaluations)."""
     x0 = np.asarray(x0, np.float64)
-    n = len(x0)
-    pts = [x0] + [x0 + np.eye(n)[i] * step[i] for i in range(n)]
-    vals = [f(p) for p in pts]
-    evals = n + 1
-    for _ in range(max_iter):
-        order = np.argsort(vals)
-        pts = [pts[i] for i in order]
-        vals = [vals[i] for i in order]
-        if (max(np.max(np.abs(p - pts[0])) for p in pts[1:]) < xtol) and (vals[-1] - vals[0] < ftol):
-            break
-        centroid = np.mean(pts[:-1], axis=0)
-        xr = centroid + (centroid - pts[-1])
-        fr = f(xr)
-        evals += 1
-        if fr < vals[0]:
-            xe = centroid + 2.0 * (centroid - pts[-1])
-            fe = f(xe)
-            evals += 1
-            pts[-1], vals[-1] = (xe, fe) if fe < fr else (xr, fr)
-        elif fr < vals[-2]:
-            pts[-1], vals[-1] = xr, fr
-        else:
-            outside = fr < vals[-1]
-            xc = centroid + 0.5 * ((xr if outside else pts[-1]) - centroid)
-            fc = f(xc)
-            evals += 1
-            if fc < (fr if outside else vals[-1]):
-                pts[-1], vals[-1] = xc, fc
-            else:  # shrink
-                pts = [pts[0]] + [pts[0] + 0.5 * (p - pts[0]) for p in pts[1:]]
-                vals = [vals[0]] + [f(p) for p in pts[1:]]
-                evals += n
-    i = int(np.argmin(vals))
-    return pts[i], float(vals[i]), evals
+    simplex = np.vstack([x0, x0 + np.diag(np.asarray(step, np.float64))])
+    r = minimize(f, x0, method="Nelder-Mead",
+                 options={"initial_simplex": simplex, "maxiter": max_iter, "xatol": xtol, "fatol": ftol})
+    return r.x, float(r.fun), int(r.nfev)
 
 
 # ------------------------------------------------------------------------------------------
@@ -165,7 +105,7 @@ def nelder_mead(f: Callable[[np.ndarray], float], x0: Sequence[float], step: Seq
 def step_motion(pose: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Invert each step's motion (T+1, 3) -> arc (v, w) (T,) each and sideways speed (T,)."""
     d = pose[1:, :2] - pose[:-1, :2]
-    dth = np.angle(np.exp(1j * (pose[1:, 2] - pose[:-1, 2])))
+    dth = wrap(pose[1:, 2] - pose[:-1, 2])
     mid = pose[:-1, 2] + dth / 2
     along = np.cos(mid) * d[:, 0] + np.sin(mid) * d[:, 1]
     side = -np.sin(mid) * d[:, 0] + np.cos(mid) * d[:, 1]
@@ -213,7 +153,6 @@ def slip_spread(bullet_poses: list[np.ndarray], wheels_cmd: np.ndarray, cmds: np
 def test_errors(cmds: np.ndarray, bullet_poses: np.ndarray, cfg: Config, noise_seeds: int = 8) -> dict:
     """Mean final (and over-time) position / heading errors of ``cfg`` on test sequences; with the
     config's noise, averaged over ``noise_seeds``."""
-    from .fidelity import pose_errors, surrogate_rollout
     noisy = cfg.dynamics.slip_std > 0 or cfg.dynamics.lateral_slip_std > 0
     fin, mean_t, head = [], [], []
     for k in range(len(cmds)):
@@ -229,7 +168,6 @@ def test_errors(cmds: np.ndarray, bullet_poses: np.ndarray, cfg: Config, noise_s
 
 def calibrate(n_train: int = 8, n_test: int = 8, seconds: float = 10.0, seed: int = 0,
               base: Config | None = None, params: RobotParams = RobotParams(), progress: bool = False) -> dict:
-    from .fidelity import bullet_rollout, random_commands, rotate, straight
     base = preset("single-5") if base is None else base
     dt = base.robot.dt
     rng_tr = np.random.default_rng([seed, 1])

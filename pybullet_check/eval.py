@@ -275,7 +275,7 @@ def markdown(cmp: dict, title: str) -> str:
 # the command
 # ------------------------------------------------------------------------------------------
 def with_calibrated_dynamics(policy: PolicySpec, protocol: str) -> PolicySpec:
-    """The same policy whose surrogate runs with ``pybullet_check.calibrated_config`` dynamics."""
+    """The same policy whose surrogate runs with ``pybullet_check.calibrate.calibrated_config`` dynamics."""
     from .calibrate import calibrated_config
     base = policy.config if policy.config is not None else preset(get_protocol(protocol).preset)
     return dataclasses.replace(policy, config=calibrated_config(base), label=policy.label + " [calibrated surrogate]")

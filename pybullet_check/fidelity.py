@@ -19,7 +19,7 @@ does away from obstacles (``tests/test_pybullet.py`` checks the two agree) -- fo
 
 * ``default``: the SPEC defaults with the noise off (the surrogate's mean behaviour);
 * ``default+noise``: the SPEC defaults with slip noise, mean error over ``--noise-seeds`` seeds;
-* ``calibrated`` (and ``calibrated+noise``): ``pybullet_check.calibrated_config`` when
+* ``calibrated`` (and ``calibrated+noise``): ``pybullet_check.calibrate.calibrated_config`` when
   ``pybullet_check/calibrated.json`` exists.
 
 Errors are PyBullet minus surrogate: position error |p_pb - p_sur| (m) and heading error
@@ -31,127 +31,21 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 import time
-from functools import partial
 from pathlib import Path
 from typing import Sequence
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from lstp_jax import dynamics
-from lstp_jax.config import Config, DynamicsConfig, RobotConfig, preset
+from lstp_jax.cli import json_default
+from lstp_jax.config import Config, preset
 
+from .calibrate import CALIBRATION_FILE, calibrated_config
 from .robot import RobotParams
-from .world import BulletWorld, SceneArrays
+from .rollout import bullet_rollout, pose_errors, standard_sequences, surrogate_rollout
 
 REPORT_TIMES = (1.0, 2.0, 5.0, 10.0)
-
-
-# ------------------------------------------------------------------------------------------
-# command sequences
-# ------------------------------------------------------------------------------------------
-def straight(seconds: float, dt: float, v: float = 1.0) -> np.ndarray:
-    return np.tile([v, 0.0], (int(round(seconds / dt)), 1))
-
-
-def rotate(seconds: float, dt: float, w: float = math.pi) -> np.ndarray:
-    return np.tile([0.0, w], (int(round(seconds / dt)), 1))
-
-
-def random_commands(seconds: float, dt: float, rng: np.random.Generator, v_max: float = 1.0,
-                    w_max: float = math.pi, hold: tuple[float, float] = (0.5, 2.0)) -> np.ndarray:
-    """Piecewise-constant (v, w), each held for U(hold) seconds."""
-    n = int(round(seconds / dt))
-    out = []
-    while len(out) < n:
-        k = max(1, int(round(rng.uniform(*hold) / dt)))
-        out += [[rng.uniform(0.0, v_max), rng.uniform(-w_max, w_max)]] * k
-    return np.asarray(out[:n], np.float64)
-
-
-def standard_sequences(seconds: float, dt: float, n_random: int, seed: int) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    seqs = {"straight": straight(seconds, dt), "rotate": rotate(seconds, dt)}
-    for i in range(n_random):
-        seqs[f"random{i}"] = random_commands(seconds, dt, rng)
-    return seqs
-
-
-# ------------------------------------------------------------------------------------------
-# rollouts
-# ------------------------------------------------------------------------------------------
-def empty_scene(start=(0.0, 0.0, 0.0)) -> SceneArrays:
-    z = np.zeros((0,))
-    return SceneArrays(shape=np.zeros(0, int), pos=np.zeros((0, 2)), yaw=z, half=np.zeros((0, 2)), radius=z,
-                       start_pos=np.array([start[:2]], np.float64), start_yaw=np.array([start[2]], np.float64),
-                       goal=np.array([[1e3, 0.0]]))
-
-
-def bullet_rollout(cmds: np.ndarray, cfg: Config, params: RobotParams = RobotParams(),
-                   start=(0.0, 0.0, 0.0)) -> dict:
-    """PyBullet poses (T+1, 3) = (x, y, yaw) and measured (v, w) (T, 2) under ``cmds`` (T, 2)."""
-    w = BulletWorld(empty_scene(start), cfg, params)
-    try:
-        pos, yaw = w.poses()
-        poses = [[pos[0, 0], pos[0, 1], yaw[0]]]
-        vel = []
-        for c in np.asarray(cmds, np.float64):
-            w.step(c[None])
-            pos, yaw = w.poses()
-            poses.append([pos[0, 0], pos[0, 1], yaw[0]])
-            vel.append(w.velocities(yaw)[1][0])
-        return {"pose": np.asarray(poses), "vel": np.asarray(vel)}
-    finally:
-        w.close()
-
-
-def dyn_vector(dyn: DynamicsConfig) -> np.ndarray:
-    """(wheel_accel_max, slip_std, slip_clip, lateral_slip_std, wheel_separation)."""
-    return np.array([dyn.wheel_accel_max, dyn.slip_std, dyn.slip_clip, dyn.lateral_slip_std, dyn.wheel_separation],
-                    np.float32)
-
-
-@partial(jax.jit, static_argnames=("robot",))
-def _surrogate(cmds, keys, dvec, start, robot: RobotConfig):
-    """vmapped over keys (S, T, 2): poses (S, T+1, 3). ``dvec`` see ``dyn_vector`` (traced)."""
-    dyn = DynamicsConfig(wheel_accel_max=dvec[0], slip_std=dvec[1], slip_clip=dvec[2], lateral_slip_std=dvec[3],
-                         wheel_separation=dvec[4])
-
-    def one(ks):
-        def f(carry, xs):
-            wheels, pos, yaw = carry
-            cmd, k = xs
-            wheels, vel, lat = dynamics.drive(k, wheels, cmd[None], robot, dyn)
-            pos, yaw = dynamics.arc_pose(pos, yaw, vel, lat, robot.dt)
-            return (wheels, pos, yaw), jnp.concatenate([pos[0], yaw])
-
-        init = (jnp.zeros((1, 2)), start[None, :2], start[2:3])
-        _, out = jax.lax.scan(f, init, (cmds, ks))
-        return jnp.concatenate([start[None], out], 0)
-
-    return jax.vmap(one)(keys)
-
-
-def surrogate_rollout(cmds: np.ndarray, cfg: Config, seeds: int = 1, seed: int = 0, start=(0.0, 0.0, 0.0),
-                      dyn: DynamicsConfig | None = None) -> np.ndarray:
-    """Surrogate poses (S, T+1, 3) for ``seeds`` slip-noise seeds (noise as ``cfg.dynamics``)."""
-    dyn = cfg.dynamics if dyn is None else dyn
-    t = len(cmds)
-    keys = jax.vmap(lambda s: jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), s), t))(jnp.arange(seeds))
-    out = _surrogate(jnp.asarray(cmds, jnp.float32), keys, jnp.asarray(dyn_vector(dyn)),
-                     jnp.asarray(start, jnp.float32), cfg.robot)
-    return np.asarray(out, np.float64)
-
-
-def pose_errors(ref: np.ndarray, test: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(position error (..., T+1) m, heading error (..., T+1) rad, wrapped) of test vs ref."""
-    pe = np.linalg.norm(test[..., :2] - ref[..., :2], axis=-1)
-    he = np.angle(np.exp(1j * (test[..., 2] - ref[..., 2])))
-    return pe, he
 
 
 # ------------------------------------------------------------------------------------------
@@ -161,7 +55,6 @@ def models(base: Config, use_calibrated: bool = True) -> dict[str, tuple[Config,
     """name -> (config, noisy)."""
     out = {"default": (base.without_noise(), False), "default+noise": (base, True)}
     if use_calibrated:
-        from .calibrate import CALIBRATION_FILE, calibrated_config
         if CALIBRATION_FILE.is_file():
             cal = calibrated_config(base)
             out["calibrated"] = (cal.without_noise(), False)
@@ -317,7 +210,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         (out / "fidelity.md").write_text(md + "\n")
         print(f"wrote {out / 'fidelity.png'}", file=sys.stderr)
     if args.json:
-        Path(args.json).write_text(json.dumps(_public(res), indent=1, default=float))
+        Path(args.json).write_text(json.dumps(_public(res), indent=1, default=json_default))
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
 

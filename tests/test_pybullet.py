@@ -15,7 +15,7 @@ from lstp_jax import sensor  # noqa: E402
 from lstp_jax.config import SHAPES, preset  # noqa: E402
 from lstp_jax.geometry import ray_obstacles  # noqa: E402
 from lstp_jax.scenario import sample_scene, scene_from_dict  # noqa: E402
-from pybullet_check import fidelity  # noqa: E402
+from pybullet_check import fidelity, rollout  # noqa: E402
 from pybullet_check.robot import RobotParams  # noqa: E402
 from pybullet_check.world import BulletWorld, SceneArrays  # noqa: E402
 
@@ -157,14 +157,14 @@ def test_robots_see_each_other_not_themselves():
 def test_drive_straight_and_turn_in_place():
     cfg = preset("single-5").without_noise()
     dt = cfg.robot.dt
-    cmds = fidelity.straight(2.0, dt)
-    b = fidelity.bullet_rollout(cmds, cfg)["pose"]
-    s = fidelity.surrogate_rollout(cmds, cfg)[0]
+    cmds = rollout.straight(2.0, dt)
+    b = rollout.bullet_rollout(cmds, cfg)["pose"]
+    s = rollout.surrogate_rollout(cmds, cfg)[0]
     assert abs(b[-1, 0] - s[-1, 0]) < 0.02 and b[-1, 0] > 1.9  # ~2 m minus the acceleration ramp
     assert abs(b[-1, 1]) < 1e-3 and abs(b[-1, 2]) < math.radians(0.1)
-    cmds = fidelity.rotate(2.0, dt)
-    b = fidelity.bullet_rollout(cmds, cfg)["pose"]
-    s = fidelity.surrogate_rollout(cmds, cfg)[0]
+    cmds = rollout.rotate(2.0, dt)
+    b = rollout.bullet_rollout(cmds, cfg)["pose"]
+    s = rollout.surrogate_rollout(cmds, cfg)[0]
     assert np.linalg.norm(b[-1, :2]) < 5e-3  # turns on the spot
     turned = np.unwrap(b[:, 2])[-1]
     # PyBullet's motor ramps within each step: a constant lag of ~3/8 step of the yaw rate (~1.1 deg)
@@ -172,21 +172,21 @@ def test_drive_straight_and_turn_in_place():
 
 
 def test_surrogate_rollout_is_navenv():
-    """fidelity.surrogate_rollout == NavEnv.step_command in an empty scene (noise off)."""
+    """rollout.surrogate_rollout == NavEnv.step_command in an empty scene (noise off)."""
     from lstp_jax.env import NavEnv
     cfg = preset("single-5").without_noise()
     cfg = cfg.override(episode={"max_steps": 10_000}).eval_mode()
     scene = scene_from_dict({"arena": [1800.0, 1800.0], "obstacles": [],
                              "agents": [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [900.0, 0.0]}]}, cfg)
     env = NavEnv(cfg, scene)
-    cmds = fidelity.random_commands(1.0, cfg.robot.dt, np.random.default_rng(1))
+    cmds = rollout.random_commands(1.0, cfg.robot.dt, np.random.default_rng(1))
     state, _ = env.reset_to(jax.random.PRNGKey(0), scene)
     step = jax.jit(env.step_command)
     poses = []
     for c in cmds:
         state, *_ = step(jax.random.PRNGKey(1), state, jnp.asarray(c[None], jnp.float32))
         poses.append([float(state.pos[0, 0]), float(state.pos[0, 1]), float(state.yaw[0])])
-    s = fidelity.surrogate_rollout(cmds, cfg)[0, 1:]
+    s = rollout.surrogate_rollout(cmds, cfg)[0, 1:]
     np.testing.assert_allclose(np.asarray(poses), s, atol=1e-5)
 
 
