@@ -1,5 +1,6 @@
 """NavEnv: API, determinism, batching, robustness, evaluation mode and local replay."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -28,15 +29,17 @@ def multi():
 def test_api_shapes(multi):
     env, reset, step = multi
     state, obs = reset(jax.random.PRNGKey(0))
-    assert obs.scans.shape == (10, 5, 130) and obs.goal.shape == (10, 2) and obs.vel.shape == (10, 2)
+    chex.assert_shape(obs.scans, (10, 5, 130))
+    chex.assert_shape([obs.goal, obs.vel], (10, 2))
+    chex.assert_tree_all_finite(obs)
     assert float(obs.scans.min()) >= 0 and float(obs.scans.max()) <= 4.0
     # fresh frame stack: the first scan repeated
     np.testing.assert_array_equal(obs.scans[:, 0], obs.scans[:, 4])
     state, obs2, r, done, info = step(jax.random.PRNGKey(1), state, jnp.zeros((10, 2)))
     np.testing.assert_array_equal(obs2.scans[:, :4], obs.scans[:, 1:])  # oldest first, shifted
-    assert r.shape == (10,) and done.shape == (10,)
-    for k in ("arrived", "collided", "truncated", "terminated", "clearance", "active"):
-        assert info[k].shape == (10,)
+    chex.assert_shape([r, done] + [info[k] for k in ("arrived", "collided", "truncated", "terminated",
+                                                      "clearance", "active", "invalid_action")], (10,))
+    chex.assert_trees_all_equal_shapes_and_dtypes(state, reset(jax.random.PRNGKey(3))[0])
     g = np.asarray(obs2.goal)
     assert (g[:, 0] > 0).all() and (g[:, 0] <= 4).all() and (np.abs(g[:, 1]) <= np.pi).all()
 

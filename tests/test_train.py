@@ -5,6 +5,7 @@ import subprocess
 import sys
 import textwrap
 
+import chex
 import jax
 import numpy as np
 import pytest
@@ -35,8 +36,7 @@ def test_resume_equals_uninterrupted(tmp_path):
     resumed = train(TrainConfig(**TINY, total_steps=steps, resume=str(tmp_path / "cut")))
     a, b = checkpoint.load(full), checkpoint.load(resumed)
     assert a.meta["update"] == b.meta["update"] == 4 and a.meta["agent_steps"] == b.meta["agent_steps"] == steps
-    for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params)):
-        np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
+    chex.assert_trees_all_close(a.params, b.params, rtol=1e-6, atol=1e-7)
     ra = (tmp_path / "full" / "metrics.csv").read_text().splitlines()
     rb = (tmp_path / "cut" / "metrics.csv").read_text().splitlines()
     assert len(ra) == len(rb) == 5
