@@ -1,6 +1,8 @@
 import dataclasses
 import json
 import math
+import types
+import typing
 
 import pytest
 
@@ -64,9 +66,84 @@ def test_without_noise_and_round_trip():
     hash(c)  # configs are hashable (static under jit)
 
 
-def test_every_field_is_typed():
-    for sub in dataclasses.fields(Config):
-        if sub.name == "name":
+def _conforms(value, hint) -> bool:
+    """Is ``value`` an instance of the annotation ``hint`` (Literal, unions, tuple[...], builtins)?"""
+    origin = typing.get_origin(hint)
+    if hint is typing.Any:
+        return False
+    if origin is typing.Literal:
+        return value in typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        return any(_conforms(value, h) for h in typing.get_args(hint))
+    if hint is type(None):
+        return value is None
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, tuple):
+            return False
+        if len(args) == 2 and args[1] is Ellipsis:
+            return all(_conforms(v, args[0]) for v in value)
+        return len(args) == len(value) and all(_conforms(v, a) for v, a in zip(value, args))
+    if origin in (dict, list):
+        return isinstance(value, origin)
+    if hint is float:  # an int default in a float field would make a flag parse as int
+        return isinstance(value, float)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, origin or hint)
+
+
+def typing_problems(cls, prefix: str = "") -> list[str]:
+    """Fields of the dataclass ``cls`` (recursing into nested config dataclasses) whose
+    annotation is missing or ``Any``, that have no default, or whose default is not an
+    instance of the annotation."""
+    out = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        hint = hints.get(f.name)
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            out.append(f"{prefix}{f.name}: no default")
             continue
-        for f in dataclasses.fields(getattr(Config(), sub.name)):
-            assert f.type is not None and f.type != "", f.name
+        if hint is None or hint is typing.Any:
+            out.append(f"{prefix}{f.name}: not annotated, or Any")
+            continue
+        if not _conforms(default, hint):
+            out.append(f"{prefix}{f.name}: default {default!r} is not a {hint}")
+        if dataclasses.is_dataclass(default):
+            out += typing_problems(type(default), f"{prefix}{f.name}.")
+    return out
+
+
+@pytest.mark.parametrize("cls", ["Config", "PPOConfig", "OrcaConfig", "TrainConfig"])
+def test_every_field_is_typed(cls):
+    from lstp_jax.orca import OrcaConfig
+    from lstp_jax.ppo import PPOConfig
+    from lstp_jax.train import TrainConfig
+    c = {"Config": Config, "PPOConfig": PPOConfig, "OrcaConfig": OrcaConfig, "TrainConfig": TrainConfig}[cls]
+    assert typing_problems(c) == []
+    assert len(dataclasses.fields(c)) > 3
+
+
+def test_typing_check_catches_bad_fields():
+    @dataclasses.dataclass(frozen=True)
+    class Inner:
+        ok: tuple[float, float] = (1.0, 2.0)
+        bad_tuple: tuple[float, ...] = (1.0, "x")
+
+    @dataclasses.dataclass(frozen=True)
+    class Outer:
+        a: float = 1  # int default in a float field
+        b: typing.Any = 0
+        c: typing.Literal["x", "y"] = "z"
+        d: int = True
+        e: int | None = None
+        inner: Inner = dataclasses.field(default_factory=Inner)
+
+    assert typing_problems(Outer) == [
+        "a: default 1 is not a <class 'float'>", "b: not annotated, or Any",
+        "c: default 'z' is not a typing.Literal['x', 'y']", "d: default True is not a <class 'int'>",
+        "inner.bad_tuple: default (1.0, 'x') is not a tuple[float, ...]"]

@@ -11,6 +11,7 @@ import sys
 import pytest
 
 from lstp_jax import evaluate as ev
+from lstp_jax.protocols import eval_config
 from lstp_jax.config import preset
 
 KW = dict(episodes=3, seed=3, max_steps=20, chunk=10, batch_agents=2)  # 2 slots, refilled once
@@ -35,14 +36,14 @@ def api_result(run_dir):
 
 def test_eval_config_world_rate_and_time_limit():
     base = preset("single-5").override(robot={"dt": 1 / 40}, episode={"max_steps": 30})
-    c = ev.eval_config("table2", base)
+    c = eval_config("table2", base)
     assert c.world == preset("multi-10").world and c.episode.mode == "eval"
     assert c.robot.dt == 1 / 40 and c.episode.max_steps == round(2500 / 60 * 40)  # same 41.7 s
-    assert ev.eval_config("table1").episode.max_steps == 2500
-    assert ev.eval_config("table1", max_steps=120).episode.max_steps == 120
+    assert eval_config("table1").episode.max_steps == 2500
+    assert eval_config("table1", max_steps=120).episode.max_steps == 120
     with pytest.raises(ValueError, match="unknown protocol"):
-        ev.eval_config("table3")
-    c = ev.eval_config("table1-orig", base)  # the original code's world, 120 s at 40 Hz
+        eval_config("table3")
+    c = eval_config("table1-orig", base)  # the original code's world, 120 s at 40 Hz
     assert c.world == preset("orig-single-30").world and c.world.layout == "circle"
     assert c.episode.max_steps == 120 * 40
 
@@ -116,3 +117,13 @@ def test_orca_scenario_swap_and_plot(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     import matplotlib.image
     assert matplotlib.image.imread(png).shape[0] > 100
+
+
+def test_results_do_not_depend_on_the_batch_size(run_dir):
+    """Episode e's scene, reset and step keys depend only on (seed, e): one slot refilled five
+    times and four slots refilled at other moments give the same per-trial outcomes."""
+    kw = dict(episodes=6, seed=5, max_steps=60, chunk=10, stochastic=True)
+    one = ev.evaluate_policy(str(run_dir), "table1", batch_agents=1, **kw)
+    four = ev.evaluate_policy(str(run_dir), "table1", batch_agents=4, **kw)
+    assert one["records"] == four["records"]
+    assert len({r["steps"] for r in one["records"]}) > 1  # episodes end at different times: refills differ

@@ -33,7 +33,11 @@ from lstp_jax import orca
 from lstp_jax.orca import OrcaConfig
 from lstp_jax.types import Obstacles
 
-pyrvo = pytest.importorskip("pyrvo")
+try:  # the C++ RVO2 library: only the comparisons against it need it
+    import pyrvo
+except ImportError:
+    pyrvo = None
+needs_rvo2 = pytest.mark.skipif(pyrvo is None, reason="needs the RVO2 bindings (pip install pyrvo)")
 
 DT = 1.0 / 60.0
 R_ROBOT = 0.18
@@ -198,6 +202,7 @@ def _compare(pr, k, time_step, label):
     return nv, pts, drs, mask, fail, lp3
 
 
+@needs_rvo2
 def test_agent_lines_and_lp_match_rvo2():
     rng = np.random.default_rng(0)
     pr = _problems(rng, 300, 6, 2.0, 0.1, 0.6)  # 1800 agent problems, some overlapping
@@ -207,6 +212,7 @@ def test_agent_lines_and_lp_match_rvo2():
     assert (np.linalg.norm(rel, axis=-1) < pr["radius"][:, None, :] + pr["radius"][:, :, None]).sum() > 100
 
 
+@needs_rvo2
 def test_lp3_infeasible_matches_rvo2():
     rng = np.random.default_rng(1)
     pr = _problems(rng, 150, 8, 0.8, 0.2, 0.4)  # crowded: most programs are infeasible
@@ -237,6 +243,7 @@ def test_lp_exact_in_float64():
 # ------------------------------------------------------------------------------------------
 # static obstacles
 
+@needs_rvo2
 def test_circle_obstacle_line_matches_rvo2_static_agent():
     """A circle is RVO2's static agent with full responsibility: point = v + u, not v + u/2."""
     rng = np.random.default_rng(3)
