@@ -31,6 +31,7 @@ import jax.numpy as jnp  # noqa: E402
 
 from benchmarks.common import machine_info  # noqa: E402
 from lstp_jax import evaluate as ev  # noqa: E402
+from lstp_jax.cli import write_json  # noqa: E402
 from lstp_jax.policies import PolicySpec, resolve_policy  # noqa: E402
 from lstp_jax.protocols import episode_keys, eval_config, sample_scenes  # noqa: E402
 
@@ -110,8 +111,7 @@ def main(argv=None) -> int:
               f"{r['est_1000_trials_s']:.0f} |")
     print("\n~s per 1000 trials assumes 600 steps per trial on average (no early-finish savings).")
     if args.json:
-        Path(args.json).write_text(json.dumps({"machine": m, "args": vars(args), "results": rows}, indent=1))
-        print(f"wrote {args.json}", file=sys.stderr)
+        write_json(args.json, {"machine": m, "args": vars(args), "results": rows})
     return 0
 
 

@@ -2,11 +2,14 @@
 refusing a command line, checking counts, the code version of a result, JSON of numpy values."""
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+
+from .metrics import strict_json
 
 
 def code_version(packages: Sequence[str] = ("lstp_jax",), per_file: bool = False) -> dict:
@@ -52,6 +55,13 @@ def bad_counts(args) -> str | None:
     if args.max_steps is not None and args.max_steps < 1:
         return f"--max-steps {args.max_steps} is invalid; allowed: >= 1"
     return None
+
+
+def write_json(path: str | Path, doc: Any) -> None:
+    """Write ``doc`` as strict JSON (NaN / inf as null, numpy values as numbers, indent 1) and
+    say so on stderr."""
+    Path(path).write_text(json.dumps(strict_json(doc), indent=1, default=json_default, allow_nan=False))
+    print(f"wrote {path}", file=sys.stderr)
 
 
 def json_default(o):

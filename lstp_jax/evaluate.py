@@ -44,7 +44,6 @@ Deterministic actions (the Gaussian mean) by default; ``--stochastic`` samples.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import shlex
@@ -59,7 +58,7 @@ import numpy as np
 
 from . import metrics
 from .checkpoint import CheckpointError
-from .cli import bad_counts, cli_fail, code_version, json_default
+from .cli import bad_counts, cli_fail, code_version, write_json
 from .config import Config
 from .env import NavEnv
 from .policies import PolicySpec, make_actor, resolve_policy
@@ -357,8 +356,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for _, results in all_results for r in results]
         doc = {"protocol": proto.name, "scenario": args.scenario, "command": cmd, "code": code,
                "results": flat}
-        Path(args.json).write_text(json.dumps(metrics.strict_json(doc), indent=1, default=json_default, allow_nan=False))
-        print(f"wrote {args.json}", file=sys.stderr)
+        write_json(args.json, doc)
     return 0
 
 

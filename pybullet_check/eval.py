@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import shlex
 import sys
@@ -57,12 +56,12 @@ import numpy as np
 
 from lstp_jax import metrics, sensor
 from lstp_jax.checkpoint import CheckpointError
-from lstp_jax.cli import bad_counts, cli_fail, code_version, json_default
+from lstp_jax.cli import bad_counts, cli_fail, code_version, write_json
 from lstp_jax.config import Config, preset
 from lstp_jax.dynamics import command_from_action
 from lstp_jax.evaluate import evaluate_policy
 from lstp_jax.geometry import clearance
-from lstp_jax.metrics import OUTCOMES, fmt_number, outcomes_from_flags, strict_json
+from lstp_jax.metrics import OUTCOMES, fmt_number, outcomes_from_flags
 from lstp_jax.policies import PolicySpec, resolve_policy
 from lstp_jax.protocols import EVAL_SEED_BASE, PROTOCOLS, episode_keys, eval_config, get_protocol, sample_scenes
 from lstp_jax.types import Scene
@@ -405,8 +404,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         cmp["command"] = " ".join(shlex.quote(a) for a in ["python", "-m", "pybullet_check.eval"] +
                                   list(argv if argv is not None else sys.argv[1:]))
-        Path(args.json).write_text(json.dumps(strict_json(cmp), indent=1, default=json_default, allow_nan=False))
-        print(f"wrote {args.json}", file=sys.stderr)
+        write_json(args.json, cmp)
     return 0
 
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -38,7 +37,7 @@ from typing import Sequence
 
 import numpy as np
 
-from lstp_jax.cli import json_default
+from lstp_jax.cli import write_json
 from lstp_jax.config import Config, preset
 
 from .calibrate import CALIBRATION_FILE, calibrated_config
@@ -210,8 +209,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         (out / "fidelity.md").write_text(md + "\n")
         print(f"wrote {out / 'fidelity.png'}", file=sys.stderr)
     if args.json:
-        Path(args.json).write_text(json.dumps(_public(res), indent=1, default=json_default))
-        print(f"wrote {args.json}", file=sys.stderr)
+        write_json(args.json, _public(res))
     return 0
 
 
