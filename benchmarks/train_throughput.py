@@ -111,7 +111,8 @@ def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, update
     fwd, bwd = network_flops(make_network(policy, **network_kwargs(cfg)), runner.params)  # float32 FLOPs
     floor_s = samples * (fwd + ppo.epochs * bwd) / rate
     return {
-        "policy": policy, "compute_dtype": compute_dtype, "devices": devices, "preset": preset_name, "num_envs": num_envs, "rollout_len": rollout_len,
+        "policy": policy, "compute_dtype": compute_dtype, "devices": devices, "preset": preset_name,
+        "num_envs": num_envs, "rollout_len": rollout_len,
         "samples_per_update": samples, "params": param_count(runner.params),
         "compile_s": first - per_update, "update_s": per_update, "rollout_s": per_rollout,
         "learn_s": per_update - per_rollout, "agent_steps_per_s": samples / per_update,
@@ -153,7 +154,8 @@ def main() -> None:
           f"x {a.compute_dtypes[0]}, {a.devices[0]} device | float32 floor agent-steps/s | of floor | train MFLOP/sample |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['policy']} | {r['compute_dtype']} | {r['devices']} | {r['params']:,} | {r['compile_s']:.1f} | {r['rollout_s']:.2f} | "
+        print(f"| {r['policy']} | {r['compute_dtype']} | {r['devices']} | {r['params']:,} | {r['compile_s']:.1f} | "
+              f"{r['rollout_s']:.2f} | "
               f"{r['learn_s']:.2f} | {r['agent_steps_per_s']:,.0f} | {r['speedup']:.2f} | "
               f"{r['floor_agent_steps_per_s']:,.0f} | {100 * r['of_floor']:.0f} % | {r['train_flops_per_sample'] / 1e6:.1f} |")
     if a.json:

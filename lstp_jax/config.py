@@ -216,7 +216,7 @@ class Config:
     # -- validation ------------------------------------------------------------------------
     def validate(self) -> "Config":
         """Raise ValueError naming the field and the allowed range; return self if valid."""
-        r, l, dy, w, rw, rp, ep = (self.robot, self.lidar, self.dynamics, self.world,
+        r, li, dy, w, rw, rp, ep = (self.robot, self.lidar, self.dynamics, self.world,
                                    self.reward, self.replay, self.episode)
 
         def need(ok: bool, fieldname: str, value: Any, allowed: str) -> None:
@@ -233,15 +233,15 @@ class Config:
         pos(r.v_max, "robot.v_max")
         pos(r.w_max, "robot.w_max")
         pos(r.dt, "robot.dt")
-        need(isinstance(l.beam_count, int) and l.beam_count >= 2, "lidar.beam_count", l.beam_count, "an integer >= 2")
-        need(0 < l.fov <= 2 * math.pi, "lidar.fov", l.fov, "(0, 2*pi] rad")
-        pos(l.max_range, "lidar.max_range")
-        nonneg(l.noise_std, "lidar.noise_std")
-        nonneg(l.noise_clip, "lidar.noise_clip")
-        need(0.0 <= l.dropout < 1.0, "lidar.dropout", l.dropout, "[0, 1)")
-        need(isinstance(l.frames, int) and l.frames >= 1, "lidar.frames", l.frames, "an integer >= 1")
-        pos(l.goal_clip, "lidar.goal_clip")
-        need(isinstance(l.broad_phase_k, int) and l.broad_phase_k >= 0, "lidar.broad_phase_k", l.broad_phase_k,
+        need(isinstance(li.beam_count, int) and li.beam_count >= 2, "lidar.beam_count", li.beam_count, "an integer >= 2")
+        need(0 < li.fov <= 2 * math.pi, "lidar.fov", li.fov, "(0, 2*pi] rad")
+        pos(li.max_range, "lidar.max_range")
+        nonneg(li.noise_std, "lidar.noise_std")
+        nonneg(li.noise_clip, "lidar.noise_clip")
+        need(0.0 <= li.dropout < 1.0, "lidar.dropout", li.dropout, "[0, 1)")
+        need(isinstance(li.frames, int) and li.frames >= 1, "lidar.frames", li.frames, "an integer >= 1")
+        pos(li.goal_clip, "lidar.goal_clip")
+        need(isinstance(li.broad_phase_k, int) and li.broad_phase_k >= 0, "lidar.broad_phase_k", li.broad_phase_k,
              "an integer >= 0 (0 = cast against every obstacle)")
         pos(dy.wheel_separation, "dynamics.wheel_separation")
         pos(dy.wheel_accel_max, "dynamics.wheel_accel_max")

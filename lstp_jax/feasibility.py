@@ -77,7 +77,9 @@ def _graph(free: np.ndarray, res: float):
     rows, cols, wts = [], [], []
 
     def link(a_sl, b_sl, ok, w):
-        rows.append(idx[a_sl][ok]); cols.append(idx[b_sl][ok]); wts.append(np.full(int(ok.sum()), w))
+        rows.append(idx[a_sl][ok])
+        cols.append(idx[b_sl][ok])
+        wts.append(np.full(int(ok.sum()), w))
 
     right = free[:, :-1] & free[:, 1:]
     link((slice(None), slice(None, -1)), (slice(None), slice(1, None)), right, res)

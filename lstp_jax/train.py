@@ -536,13 +536,14 @@ def main(argv: list[str] | None = None) -> None:
         cfg = tyro.cli(TrainConfig, args=argv, default=saved, description=desc)
     try:
         train(cfg, command=" ".join(shlex.quote(a) for a in ["python", "-m", "lstp_jax.train"] + argv))
-    except RunExistsError as e:
+    except RunExistsError as err:
+        msg = str(err)
         if not argv:  # the README's first command, run a second time
-            e = (f"{cfg.out} already holds a run (a previous `python -m lstp_jax.train`); evaluate it with "
-                 f"`python -m lstp_jax.evaluate {cfg.out}`, continue it with `python -m lstp_jax.train --resume "
-                 f"{cfg.out}`, or run the default again from scratch with `python -m lstp_jax.train --overwrite` "
-                 f"(deletes its run files)")
-        print(f"error: {e}", file=sys.stderr)
+            msg = (f"{cfg.out} already holds a run (a previous `python -m lstp_jax.train`); evaluate it with "
+                   f"`python -m lstp_jax.evaluate {cfg.out}`, continue it with `python -m lstp_jax.train --resume "
+                   f"{cfg.out}`, or run the default again from scratch with `python -m lstp_jax.train --overwrite` "
+                   f"(deletes its run files)")
+        print(f"error: {msg}", file=sys.stderr)
         raise SystemExit(2)
     except (ValueError, FileNotFoundError, ckpt_mod.CheckpointError, FloatingPointError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -122,7 +122,8 @@ def markdown(res: dict) -> str:
     lines = [head, "|" + "---|" * (2 + 2 * len(times))]
     for name, m in res["models"].items():
         for group, s in m["summary"].items():
-            label = group if group != "random" else f"random (mean of {len([k for k in res['sequences'] if k.startswith('random')])})"
+            n_random = len([k for k in res["sequences"] if k.startswith("random")])
+            label = group if group != "random" else f"random (mean of {n_random})"
             lines.append(f"| {name} | {label} | " + " | ".join(f"{100 * v:.2f}" for v in s["pos_err_m"]) + " | " +
                          " | ".join(f"{v:.2f}" for v in s["head_err_deg"]) + " |")
     lines.append("")

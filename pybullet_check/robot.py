@@ -135,7 +135,8 @@ def urdf(params: RobotParams = RobotParams()) -> str:
       <geometry><cylinder radius="{p.body_radius}" length="{body_h}"/></geometry></collision>
     <visual><origin xyz="0 0 {body_z}"/>
       <geometry><cylinder radius="{p.body_radius}" length="{body_h}"/></geometry></visual>
-  </link>{wheel("wheel_left", p.wheel_separation / 2)}{wheel("wheel_right", -p.wheel_separation / 2)}{caster("caster_front", p.caster_x)}{caster("caster_back", -p.caster_x)}
+  </link>{wheel("wheel_left", p.wheel_separation / 2)}{wheel("wheel_right", -p.wheel_separation / 2)}\
+{caster("caster_front", p.caster_x)}{caster("caster_back", -p.caster_x)}
 </robot>
 """
 

@@ -121,7 +121,8 @@ def surrogate_rollout(cmds: np.ndarray, cfg: Config, seeds: int = 1, seed: int =
     dyn = cfg.dynamics if dyn is None else dyn
     t = len(cmds)
     keys = jax.vmap(lambda s: jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), s), t))(jnp.arange(seeds))
-    out, _ = _rollout(jnp.asarray(cmds, jnp.float32), keys, jnp.asarray(dyn_vector(dyn)), jnp.float32(1.0), jnp.asarray(start, jnp.float32),
+    out, _ = _rollout(jnp.asarray(cmds, jnp.float32), keys, jnp.asarray(dyn_vector(dyn)), jnp.float32(1.0),
+                      jnp.asarray(start, jnp.float32),
                       cfg.robot)
     return np.asarray(out, np.float64)
 

@@ -46,7 +46,8 @@ def test_api_shapes(multi):
 
 def test_goal_features_hand_computed():
     cfg = preset("single-5").without_noise()
-    env = NavEnv(cfg, scene_from_dict({"obstacles": [], "agents": [{"x": 1.0, "y": 1.0, "yaw": np.pi / 2, "goal": [0.0, 1.0]}]}, cfg))
+    agent = {"x": 1.0, "y": 1.0, "yaw": np.pi / 2, "goal": [0.0, 1.0]}
+    env = NavEnv(cfg, scene_from_dict({"obstacles": [], "agents": [agent]}, cfg))
     _, obs = env.reset(jax.random.PRNGKey(0))
     np.testing.assert_allclose(obs.goal[0], [1.0, np.pi / 2], atol=1e-6)  # goal on the left
     np.testing.assert_allclose(obs.scans, 4.0)  # empty world reads max range exactly
@@ -116,7 +117,8 @@ def test_replay_restores_state_from_n_steps_earlier():
     else:
         pytest.fail("agent 0 never reached the wall")
     assert bool(info["restored"][0]) and not bool(info["respawned"][0])
-    assert float(r[0]) == pytest.approx(-2.0 + 3.5 * float(prev.dist[0] - np.linalg.norm(prev.goal[0] - history[-1].pos[0])), abs=0.05)
+    progress = float(prev.dist[0] - np.linalg.norm(prev.goal[0] - history[-1].pos[0]))
+    assert float(r[0]) == pytest.approx(-2.0 + 3.5 * progress, abs=0.05)
     target = history[-20]  # the state N = 20 steps before the colliding step
     np.testing.assert_allclose(state.pos[0], target.pos[0], atol=1e-6)
     np.testing.assert_allclose(state.yaw[0], target.yaw[0], atol=1e-6)

@@ -67,7 +67,7 @@ def test_cli_table_and_json(run_dir, api_result, tmp_path, capsys):
     text = capsys.readouterr().out
     lines = text.splitlines()
     assert lines[0].startswith("| Table I") and lines[0].endswith("| SR % | CR % | TR % | AS | trials |")
-    assert any(l.startswith("| LSTP-Net (") for l in lines) and "| LSTP-Net (paper) | 98.20 |" in text
+    assert any(ln.startswith("| LSTP-Net (") for ln in lines) and "| LSTP-Net (paper) | 98.20 |" in text
     doc = json.loads(out.read_text())
     (res,) = doc["results"]
     for k in ("policy", "protocol", "trials", "SR", "CR", "TR", "AS", "SR_ci", "CR_ci", "TR_ci", "records"):

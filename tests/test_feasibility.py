@@ -1,5 +1,4 @@
 """The grid planner of lstp_jax.feasibility against closed-form cases."""
-import json
 import math
 
 import jax.numpy as jnp

@@ -27,7 +27,8 @@ def evaluate_success(lp, episodes=64, seed=123):
             state, obs, r, d, info = env.batch_step(k, state, mean.reshape(episodes, 1, 2))
             return (state, obs, arrived | info["arrived"], collided | info["collided"]), None
         z = jnp.zeros((episodes, 1), bool)
-        (state, obs, a, c), _ = jax.lax.scan(body, (state, obs, z, z), jax.random.split(jax.random.PRNGKey(0), cfg.episode.max_steps))
+        keys = jax.random.split(jax.random.PRNGKey(0), cfg.episode.max_steps)
+        (state, obs, a, c), _ = jax.lax.scan(body, (state, obs, z, z), keys)
         return a, c
 
     a, c = run(state, obs)
