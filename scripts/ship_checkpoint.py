@@ -77,6 +77,12 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
     for k, v in ppo.items():
         if k in spec_ppo and v != spec_ppo[k] and k != "total_updates_for_anneal":
             extra.append(f"ppo.{k} {v} (spec {spec_ppo[k]})")
+    for k, spec_v, what in (("reward_calibration", "paper", "reward calibration"),
+                            ("curriculum_signal", "episodes", "curriculum signal"),
+                            ("stagger_resets", False, "staggered scene re-draws"),
+                            ("compute_dtype", "float32", "matmul dtype"), ("recipe", None, "recipe")):
+        if k in tc and tc[k] != spec_v:
+            extra.append(f"{what} {tc[k]}" + (f" (spec {spec_v})" if spec_v is not None else ""))
     if tuple(tc["stages"]) != ("single-5", "single-30", "multi-10"):
         extra.append(f"curriculum stages {' -> '.join(tc['stages'])} (spec single-5 -> single-30 -> multi-10)")
     text = [

@@ -14,7 +14,7 @@ from lstp_jax import checkpoint
 from lstp_jax.networks import command_from_action
 
 ROOT = Path(__file__).resolve().parents[1] / "checkpoints"
-SHIPPED = {"lstp": ("lstp", "hs"), "gru": ("gru", "hs"), "linear": ("linear", "hs"),
+SHIPPED = {"lstp": ("lstp", "hs"), "lstp-recipe-s1": ("lstp", "hs"), "gru": ("gru", "hs"), "linear": ("linear", "hs"),
            "cnn": ("cnn", "conventional"), "lstp-conventional": ("lstp", "conventional")}
 
 
