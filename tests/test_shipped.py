@@ -16,6 +16,7 @@ from lstp_jax.networks import command_from_action
 ROOT = Path(__file__).resolve().parents[1] / "checkpoints"
 SHIPPED = {"lstp": ("lstp", "hs"), "lstp-recipe-s1": ("lstp", "hs"), "gru": ("gru", "hs"), "linear": ("linear", "hs"),
            "cnn": ("cnn", "conventional"), "lstp-conventional": ("lstp", "conventional")}
+PRE_CHECKSUM = {"gru", "linear", "cnn", "lstp-conventional"}
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
@@ -23,8 +24,11 @@ def test_shipped_checkpoint_loads_and_exports(name, tmp_path, capsys):
     folder = ROOT / name
     for f in ("TRAINING.md", "config.json", "metrics.csv", "command.txt", "meta.json"):
         assert (folder / f).is_file(), f"{folder / f} missing"
-    pol = checkpoint.load(folder)  # no checksum recorded (saved before issue 16): only the finiteness check
-    assert "params_sha256" not in pol.meta
+    pol = checkpoint.load(folder)
+    if name in PRE_CHECKSUM:  # saved before checksums existed: load applies only the finiteness check
+        assert "params_sha256" not in pol.meta
+    else:  # saved with a checksum, which load has verified
+        assert "params_sha256" in pol.meta
     policy, reward = SHIPPED[name]
     assert pol.policy == policy and pol.meta["train_config"]["reward"] == reward
     assert pol.config.reward.obstacle_reward == reward
