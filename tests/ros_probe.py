@@ -80,6 +80,17 @@ def _odom_msg(o) -> Odometry:
     return m
 
 
+
+def _publish_due(now, next_t, hz, msgs, which, pub):
+    """Publish ``msgs[which]`` (stamped now) when its period is due; returns the next due time."""
+    if now < next_t:
+        return next_t
+    if which is not None:
+        m = msgs[which]
+        m.header.stamp = rospy.Time.now()
+        pub.publish(m)
+    return max(next_t + 1.0 / hz, now)
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--node-pid", type=int, required=True)
@@ -129,18 +140,8 @@ def main() -> int:
                 late_goal = False
                 goal.header.stamp = rospy.Time.now()
                 goal_pub.publish(goal)
-            if now >= next_scan:
-                next_scan = max(next_scan + 1.0 / SCAN_HZ, now)
-                if scan is not None:
-                    m = scan_msgs[scan]
-                    m.header.stamp = rospy.Time.now()
-                    scan_pub.publish(m)
-            if now >= next_odom:
-                next_odom = max(next_odom + 1.0 / ODOM_HZ, now)
-                if odom is not None:
-                    m = odom_msgs[odom]
-                    m.header.stamp = rospy.Time.now()
-                    odom_pub.publish(m)
+            next_scan = _publish_due(now, next_scan, SCAN_HZ, scan_msgs, scan, scan_pub)
+            next_odom = _publish_due(now, next_odom, ODOM_HZ, odom_msgs, odom, odom_pub)
             time.sleep(0.002)
     phases.append(("end", time.monotonic()))
     with lock:
