@@ -76,6 +76,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import dynamics
+
 POLICIES = ("lstp", "gru", "linear", "cnn")
 """The policy names accepted by ``make_network``."""
 
@@ -86,15 +88,13 @@ Array = jax.Array
 # helpers
 # ------------------------------------------------------------------------------------------
 def command_from_action(a: Array, v_max: float, w_max: float) -> tuple[Array, Array]:
-    """Map a pre-squashing action a (..., 2) to (v, w) (SPEC §2).
+    """Map a pre-squashing action a (..., 2) to the pair (v, w) (SPEC §2): the same map as
+    ``lstp_jax.dynamics.command_from_action`` (one implementation), unstacked.
 
     ``v = v_max * (tanh(a0) + 1) / 2`` in [0, v_max], ``w = w_max * tanh(a1)`` in [-w_max, w_max].
     """
-    a = jnp.asarray(a)
-    v = v_max * (jnp.tanh(a[..., 0]) + 1.0) * 0.5
-    w = w_max * jnp.tanh(a[..., 1])
-    return v, w
-
+    c = dynamics.command_from_action(jnp.asarray(a), v_max, w_max)
+    return c[..., 0], c[..., 1]
 
 def network_kwargs(config: Any) -> dict[str, float]:
     """The normalisation scales of ``make_network`` taken from an environment ``Config``."""
