@@ -55,7 +55,7 @@ from typing import Callable
 
 import numpy as np
 
-from export.runtime import Policy, goal_features, scan_to_frame
+from export.runtime import Navigator, Policy, goal_features, scan_to_frame
 
 __all__ = ["NavCore", "Decision", "NodeParams", "ensure_rospy_path", "yaw_from_quaternion", "main",
            "DRIVING", "IDLE", "ARRIVED", "STALE_SCAN", "STALE_ODOM", "BAD_SCAN"]
@@ -154,8 +154,7 @@ class NavCore:
         self.angle_offset = float(angle_offset)
         self.idle_zero_count = int(idle_zero_count)
         self.log = log or (lambda level, msg: None)
-        self.stack = np.zeros((policy.frames, policy.beams), np.float32)
-        self._stack_empty = True
+        self._frames = Navigator(policy)  # the runtime's frame stack (filled by its first frame)
         self._frame: np.ndarray | None = None
         self._scan_t: float | None = None
         self._scan_error: str | None = None
@@ -232,9 +231,9 @@ class NavCore:
         if act:
             self.ticks += 1
             if scan_fresh:
-                self._push(self._frame)
+                self._frames.push(self._frame)
             else:
-                self._stack_empty = True  # after a gap the stack starts afresh
+                self._frames.reset()  # after a gap the stack starts afresh
         if self.goal is None:
             return self._stop(IDLE)
         if not odom_fresh:
@@ -259,13 +258,10 @@ class NavCore:
         self._status = DRIVING
         return Decision(v, w, DRIVING, True, dist)
 
-    def _push(self, frame: np.ndarray) -> None:
-        if self._stack_empty:
-            self.stack[:] = frame
-            self._stack_empty = False
-        else:
-            self.stack[:-1] = self.stack[1:]
-            self.stack[-1] = frame
+    @property
+    def stack(self) -> np.ndarray:
+        """The current (F, N) frame stack, oldest first (a copy)."""
+        return self._frames.stack
 
     def zero(self) -> Decision:
         """The shutdown command."""

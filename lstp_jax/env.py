@@ -33,6 +33,13 @@ from .scenario import load_scenario, sample_scene
 from .types import Observation, Scene
 
 
+def _zero_invalid(cmd: jax.Array, given: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(``cmd`` with a zero command for every agent whose ``given`` action or command (..., 2)
+    has a non-finite entry, those agents)."""
+    bad = ~jnp.all(jnp.isfinite(given), -1)
+    return jnp.where(bad[..., None], 0.0, cmd), bad
+
+
 def _check_finite(checkify, prefix: str, tree) -> None:
     """checkify.check that every floating leaf of ``tree`` is finite, naming the leaf."""
     for path, leaf in jax.tree_util.tree_leaves_with_path(tree):
@@ -119,21 +126,14 @@ class NavEnv:
         An agent whose action has a non-finite entry gets a zero command (it brakes) and
         ``info["invalid_action"]`` says so; every other agent's step is unchanged.
         """
-        cmd, bad = self._sanitised_command(action)
+        rb = self.config.robot
+        cmd, bad = _zero_invalid(dynamics.command_from_action(action, rb.v_max, rb.w_max), action)
         return self._step_command(key, state, cmd, bad)
 
     def step_command(self, key: jax.Array, state: EnvState, cmd: jax.Array):
         """One control step from physical commands (A, 2) = (v, w); auto-resets at ``max_steps``.
         A non-finite command is a zero command (``info["invalid_action"]``)."""
-        bad = ~jnp.all(jnp.isfinite(cmd), -1)
-        return self._step_command(key, state, jnp.where(bad[..., None], 0.0, cmd), bad)
-
-    def _sanitised_command(self, action: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """(zero command where the action is not finite, which agents' actions were not)."""
-        bad = ~jnp.all(jnp.isfinite(action), -1)
-        rb = self.config.robot
-        cmd = dynamics.command_from_action(jnp.where(bad[..., None], 0.0, action), rb.v_max, rb.w_max)
-        return jnp.where(bad[..., None], 0.0, cmd), bad
+        return self._step_command(key, state, *_zero_invalid(cmd, cmd))
 
     def _step_command(self, key: jax.Array, state: EnvState, cmd: jax.Array, bad: jax.Array):
         k_step, k_reset = jax.random.split(key)
@@ -365,12 +365,12 @@ class NavEnv:
     def batch_step(self, key: jax.Array, state: EnvState, action: jax.Array):
         """``step`` over a batch of environments (action (E, A, 2)); the scene re-draw of
         truncated environments is only computed on steps where one needs it."""
-        cmd, bad = self._sanitised_command(action)
+        rb = self.config.robot
+        cmd, bad = _zero_invalid(dynamics.command_from_action(action, rb.v_max, rb.w_max), action)
         return self._batch_step_command(key, state, cmd, bad)
 
     def batch_step_command(self, key: jax.Array, state: EnvState, cmd: jax.Array):
-        bad = ~jnp.all(jnp.isfinite(cmd), -1)
-        return self._batch_step_command(key, state, jnp.where(bad[..., None], 0.0, cmd), bad)
+        return self._batch_step_command(key, state, *_zero_invalid(cmd, cmd))
 
     def _batch_step_command(self, key: jax.Array, state: EnvState, cmd: jax.Array, bad: jax.Array):
         out = self._batch_step_inner(key, state, cmd)

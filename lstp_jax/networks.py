@@ -140,12 +140,11 @@ def mixed_dot_general(compute_dtype: str) -> Callable | None:
 
 
 def _matmul(compute_dtype: str) -> Callable:
-    """``x @ w`` in ``compute_dtype`` with float32 accumulation (see ``mixed_dot_general``)."""
-    if compute_dtype == "float32":
+    """``x @ w`` (x (..., D), w (D, K)) through ``mixed_dot_general(compute_dtype)``."""
+    dot = mixed_dot_general(compute_dtype)
+    if dot is None:
         return jnp.matmul
-    mixed_dot_general(compute_dtype)  # validates
-    return lambda x, w: jnp.matmul(x.astype(jnp.bfloat16), w.astype(jnp.bfloat16),
-                                   preferred_element_type=jnp.float32)
+    return lambda x, w: dot(x, w, (((x.ndim - 1,), (0,)), ((), ())))
 
 
 def _normalise(m: nn.Module, scans: Array, state: Array) -> tuple[Array, Array]:

@@ -417,18 +417,9 @@ def run_files(run: str | Path) -> list[str]:
     return [n for n in RUN_FILES if (Path(run) / n).exists()]
 
 
-def warm_start_params(cfg: TrainConfig, stage: "_Stage", run: Path | None = None):
-    """The parameters of ``--init-params`` (None without it), checked against this run's network;
-    the checkpoint used is noted in the run's ``curriculum.log``."""
-    pol = _warm_start_policy(cfg, stage)
-    if pol is None:
-        return None
-    if run is not None:
-        _note_warm_start(run, pol)
-    return jax.tree.map(jnp.asarray, pol.params)
-
-
 def _warm_start_policy(cfg: TrainConfig, stage: "_Stage"):
+    """The checkpoint of ``--init-params`` (None without it), checked against this run's network
+    (``train`` notes it in the run's ``curriculum.log``)."""
     if not cfg.init_params:
         return None
     pol = ckpt_mod.load(cfg.init_params)

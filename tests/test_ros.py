@@ -240,23 +240,21 @@ def test_node_twist_equals_policy_and_stops(ros_env, policy_dir, policy, tmp_pat
         assert match, (g, cands)
         ks.append(match[0])
     assert ks == sorted(ks) and ks[-1] == 5 and len(set(ks)) >= 3, ks  # intermediate stacks seen
-    # no scan: after the 0.3 s timeout a zero Twist every tick
-    t0, t1 = phases["stale_scan"]
-    ws = _window(twists, t0 + 0.45, t1)
-    assert len(ws) >= 8 and all(g == (0.0, 0.0) for g in ws), ws
-    assert "no scan for" in log
-    # scans back: the stack restarts filled with the new frame
-    t0, t1 = phases["resume"]
-    ws = nonzero(_window(twists, t0, t1))
-    assert len(ws) >= 8 and all(close(g, a5) for g in ws), ws
-    # no odometry: zeros
-    t0, t1 = phases["stale_odom"]
-    ws = _window(twists, t0 + 0.45, t1)
-    assert len(ws) >= 8 and all(g == (0.0, 0.0) for g in ws), ws
-    assert "no odometry for" in log
-    t0, t1 = phases["resume_odom"]
-    ws = nonzero(_window(twists, t0, t1))
-    assert len(ws) >= 5 and all(close(g, a5) for g in ws), ws
+    def stops_then_resumes(stale, logged, resume, min_resumed):
+        """After the 0.3 s timeout a zero Twist every tick (and the reason logged); once the input
+        is back, act(A x 5) again."""
+        t0, t1 = phases[stale]
+        ws = _window(twists, t0 + 0.45, t1)
+        assert len(ws) >= 8 and all(g == (0.0, 0.0) for g in ws), ws
+        assert logged in log
+        t0, t1 = phases[resume]
+        ws = nonzero(_window(twists, t0, t1))
+        assert len(ws) >= min_resumed and all(close(g, a5) for g in ws), ws
+
+    # no scan, then scans back: the stack restarts filled with the new frame
+    stops_then_resumes("stale_scan", "no scan for", "resume", 8)
+    # no odometry, then odometry back
+    stops_then_resumes("stale_odom", "no odometry for", "resume_odom", 5)
     # arrival: logged, _idle_zero_count (3) zero Twists, then silence (the goal is cleared); the
     # publisher's queue of 1 may drop one on a loaded machine
     t0, t1 = phases["arrive"]
