@@ -76,9 +76,12 @@ class WorldConfig:
     start_clearance: float = 0.3  # m, start/goal point to every obstacle footprint
     start_separation: float = 1.0  # m, between any two starts, and any two goals
     min_goal_distance: float = 3.0  # m, start to goal
-    layout: Literal["random", "circle"] = "random"  # starts/goals: random (SPEC §4) or on a circle
+    layout: Literal["random", "circle", "mixed"] = "random"  # starts/goals: random (SPEC §4), on a
+    #   circle, or "mixed": each scene a circle swap with probability circle_fraction, else random
     circle_radius: float = 17.0  # m, layout "circle": starts evenly on this circle, facing the
     #   centre, goals antipodal (the original code's test set-up: radius 17 around 20 x 20 m)
+    circle_fraction: float = 0.5  # layout "mixed": share of scenes that are circle swaps; in those,
+    #   obstacles closer than start_clearance to a start or goal are removed (not a SPEC constant)
     candidates: int = 512  # rejection-sampling budget per scene (points drawn at once)
     pool_size: int = 128  # valid points kept for re-spawns and new goals
 
@@ -261,7 +264,9 @@ class Config:
                   "wall_thickness", "start_separation"):
             pos(getattr(w, n), f"world.{n}")
         nonneg(w.start_clearance, "world.start_clearance")
-        need(w.layout in ("random", "circle"), "world.layout", w.layout, "'random' or 'circle'")
+        need(w.layout in ("random", "circle", "mixed"), "world.layout", w.layout, "'random', 'circle' or 'mixed'")
+        need(isinstance(w.circle_fraction, (int, float)) and 0.0 <= w.circle_fraction <= 1.0,
+             "world.circle_fraction", w.circle_fraction, "[0, 1]")
         pos(w.circle_radius, "world.circle_radius")
         nonneg(w.min_goal_distance, "world.min_goal_distance")
         need(isinstance(w.candidates, int) and w.candidates >= 8, "world.candidates", w.candidates, "an integer >= 8")
@@ -306,6 +311,11 @@ PRESETS: dict[str, Config] = {
     "orig-multi-10": Config(name="orig-multi-10", world=WorldConfig(
         arena=(20.0, 20.0), num_agents=10, num_obstacles=35, layout="circle", circle_radius=17.0)),
     "multi-10": Config(name="multi-10", world=WorldConfig(arena=(10.0, 10.0), num_agents=10, num_obstacles=35)),
+    # training stage (not SPEC §4): multi-10's world, half of its scenes ten robots swapping across
+    # a 4 m circle (the meeting in the middle of the original code's Table II test)
+    "multi-10-swap": Config(name="multi-10-swap", world=WorldConfig(
+        arena=(10.0, 10.0), num_agents=10, num_obstacles=35, layout="mixed", circle_radius=4.0,
+        circle_fraction=0.5)),
 }
 """Curriculum stages / evaluation presets of SPEC §4."""
 

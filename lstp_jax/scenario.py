@@ -128,6 +128,21 @@ def circle_starts_goals(obs: Obstacles, world: WorldConfig):
     return starts, goals, yaw, ok
 
 
+def _mixed_starts_goals(key, obs: Obstacles, pool, pool_valid, w: WorldConfig, k_a, k_y):
+    """Layout "mixed": with probability ``circle_fraction`` a circle swap whose start/goal points
+    are cleared of the obstacles within ``start_clearance`` (walls kept), else the random layout.
+    The pool (re-spawns, later goals) is the random layout's either way."""
+    starts, goals, ok = pick_starts_goals(k_a, pool, pool_valid, w.num_agents, w)
+    yaw = jax.random.uniform(k_y, (w.num_agents,), minval=-math.pi, maxval=math.pi)
+    c_starts, c_goals, c_yaw, _ = circle_starts_goals(obs, w)
+    sdf = footprint_sdf(jnp.concatenate([c_starts, c_goals]), obs)  # (2A, M)
+    clash = (jnp.min(sdf, axis=0) < w.start_clearance) & (jnp.arange(obs.valid.shape[0]) < w.num_obstacles)
+    swap = jax.random.uniform(key) < w.circle_fraction
+    obs = obs.replace(valid=obs.valid & ~(swap & clash))
+    pick = lambda a, b: jnp.where(swap, a, b)
+    return pick(c_starts, starts), pick(c_goals, goals), pick(c_yaw, yaw), pick(True, ok), obs
+
+
 def sample_scene(key: jax.Array, config: Config) -> Scene:
     """A random scene of SPEC §4 (jit-able), or with ``world.layout == "circle"`` random
     obstacles around a circle of agents. Check ``scene.ok``."""
@@ -137,6 +152,9 @@ def sample_scene(key: jax.Array, config: Config) -> Scene:
     pool, pool_valid = sample_pool(k_p, obs, w, config.robot.radius)
     if w.layout == "circle":
         starts, goals, yaw, ok = circle_starts_goals(obs, w)
+    elif w.layout == "mixed":
+        starts, goals, yaw, ok, obs = _mixed_starts_goals(jax.random.fold_in(key, 4), obs, pool, pool_valid, w,
+                                                          k_a, k_y)
     else:
         starts, goals, ok = pick_starts_goals(k_a, pool, pool_valid, w.num_agents, w)
         yaw = jax.random.uniform(k_y, (w.num_agents,), minval=-math.pi, maxval=math.pi)

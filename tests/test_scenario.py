@@ -176,3 +176,31 @@ def test_circle_layout_scene_round_trips(tmp_path):
     assert max(arena) >= 2 * 17.0 - 1e-3 and min(arena) > 20.0
     back, c = load_scenario(path, cfg)
     np.testing.assert_allclose(back.start_pos, scene.start_pos, atol=1e-6)
+
+
+def test_mixed_layout_swaps_a_share_and_clears_their_points():
+    """Layout "mixed" (the multi-10-swap training stage): about ``circle_fraction`` of the scenes
+    are circle swaps whose starts and goals have ``start_clearance`` from every remaining obstacle
+    (checked with the numpy distance); the other scenes are exactly the random layout's."""
+    cfg = preset("multi-10-swap")
+    w = cfg.world
+    rnd = cfg.override(world={"layout": "random"})
+    keys = jax.random.split(jax.random.PRNGKey(5), 64)
+    mixed = jax.tree.map(np.asarray, jax.jit(jax.vmap(lambda k: sample_scene(k, cfg)))(keys))
+    plain = jax.tree.map(np.asarray, jax.jit(jax.vmap(lambda k: sample_scene(k, rnd)))(keys))
+    on_circle = np.all(np.abs(np.linalg.norm(mixed.start_pos, axis=-1) - w.circle_radius) < 1e-4, axis=-1)
+    assert 0.3 <= on_circle.mean() <= 0.7  # 64 Bernoulli(0.5) draws
+    assert mixed.ok.all()
+    for s in range(64):
+        o = jax.tree.map(lambda a: a[s], mixed.obstacles)
+        if on_circle[s]:
+            np.testing.assert_allclose(mixed.goal[s], -mixed.start_pos[s], atol=1e-4)
+            assert 0 < o.valid.sum() < w.num_obstacles  # some cleared, most kept
+            assert (o.valid <= plain.obstacles.valid[s]).all()
+            for p in np.concatenate([mixed.start_pos[s], mixed.goal[s]]):
+                for m in np.flatnonzero(o.valid):
+                    assert np_sdf(p, o.half[m], o.radius[m], o.pos[m], o.yaw[m]) >= w.start_clearance - 1e-4
+        else:
+            for a, b in zip(jax.tree.leaves(jax.tree.map(lambda a: a[s], mixed)),
+                            jax.tree.leaves(jax.tree.map(lambda a: a[s], plain))):
+                np.testing.assert_array_equal(a, b)
