@@ -1,4 +1,4 @@
-"""Orbax checkpoints with their config and metadata beside them; atomic writes; clear errors.
+"""Orbax checkpoints with their config and metadata beside them; clear errors.
 
 A run folder looks like::
 
@@ -7,22 +7,36 @@ A run folder looks like::
       command.txt            the exact command line
       metrics.csv            one row per PPO update
       tb/                    TensorBoard event files
-      checkpoints/
-        step_000000123/      one complete checkpoint (update 123)
-          params/            orbax: the policy parameters (a dict of arrays)
-          runner/            orbax: the whole runner (optimiser, environments, RNG) for --resume
-          meta.json          step, stage, policy, network kwargs, env config, hash, checksums, ...
+      checkpoints/           an orbax ``CheckpointManager`` directory
+        step_000000123/      one complete checkpoint (update 123), three orbax items:
+          params/            the policy parameters (a dict of arrays)
+          runner/            the whole runner (optimiser, environments, RNG) for --resume
+          meta/meta.json     step, stage, policy, network kwargs, env config, hash, checksums, ...
 
-A checkpoint is first written under ``checkpoints/.tmp-...`` and renamed into place only once
-complete, so a kill during a save never leaves a checkpoint that loads half.
+``save`` hands the step to orbax's ``CheckpointManager``, which writes it under a temporary name
+and renames it into place once complete (so a kill during a save never leaves a checkpoint that
+loads half), keeps the newest ``keep`` steps and finds the latest one; ``clean_partial`` lets it
+delete the temporary folders of interrupted saves.
+
+Two layouts load (``load``, ``read_meta``, ``restore_runner``; ``meta_file`` says where the
+metadata of either is):
+
+* the manager's step folders above (``meta/meta.json``), written since orbax's CheckpointManager
+  keeps the run's checkpoints;
+* flat folders: ``params/``, [``runner/``] and ``meta.json`` side by side. The shipped
+  ``checkpoints/*/`` are flat (``scripts/ship_checkpoint.py`` writes them so), and so are the
+  ``step_*`` folders of runs saved before the manager (hand-written retention and renames, with
+  ``checkpoints/.tmp-*-PID`` partial saves, which ``clean_partial`` still removes); such runs
+  also resume, and a resumed one holds both layouts until retention drops the old steps.
+
 ``load(path)`` accepts a run folder (its newest checkpoint) or one checkpoint folder.
 
-Integrity: ``save`` records ``params_sha256`` and ``runner_sha256`` in ``meta.json``, sha256
+Integrity: ``save`` records ``params_sha256`` and ``runner_sha256`` in the metadata, sha256
 digests of the saved arrays' values (``tree_sha256``: every leaf's dtype, shape and bytes in
 tree order, so they do not depend on orbax's file layout). ``load`` and ``restore_runner``
 recompute them and refuse a checkpoint whose arrays differ (a flipped byte, a truncated or
 replaced file); ``load`` also refuses non-finite parameters. Checkpoints written before the
-checksums existed (the shipped ``checkpoints/*/``) have none: for them only the finiteness
+checksums existed (four of the shipped ``checkpoints/*/``) have none: for them only the finiteness
 check applies.
 """
 from __future__ import annotations
@@ -64,36 +78,76 @@ def config_hash(d: dict) -> str:
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def _checkpointer():
+STEP_PREFIX, STEP_DIGITS = "step", 9
+"""Step folders are ``step_000000123`` (the manager's names match those of the older runs)."""
+META_ITEM, META_NAME = "meta", "meta.json"
+
+
+def _ocp():
     import orbax.checkpoint as ocp
-    return ocp.StandardCheckpointer()
+    return ocp
+
+
+def _checkpointer():
+    return _ocp().StandardCheckpointer()
+
+
+def _manager(root: Path, keep: int | None = None, saving: bool = False):
+    """An orbax CheckpointManager over ``root`` (``RUN/checkpoints``): synchronous saves, the newest
+    ``keep`` steps kept (None or 0: all), ``step_%09d`` folders with the items params, runner and
+    meta. Only with ``saving`` does it create ``root`` and delete the temporary folders of
+    interrupted saves (awaited before its save), so that a look-up never removes the folder of a
+    save in progress in another process. (Look-ups do not use ``read_only``: that option logs two
+    warnings on every use, and a manager writes nothing until ``save``.)"""
+    ocp = _ocp()
+    _quiet_flat_steps()
+    options = ocp.CheckpointManagerOptions(
+        max_to_keep=keep or None, step_prefix=STEP_PREFIX, step_format_fixed_length=STEP_DIGITS,
+        enable_async_checkpointing=False, create=saving, cleanup_tmp_directories=saving)
+    handlers = {"params": ocp.StandardCheckpointHandler(), "runner": ocp.StandardCheckpointHandler(),
+                META_ITEM: ocp.JsonCheckpointHandler(filename=META_NAME)}
+    return ocp.CheckpointManager(root, options=options, item_handlers=handlers)
+
+
+def _quiet_flat_steps() -> None:
+    """Orbax warns once per flat step folder (a run saved before the manager) that it lacks the
+    manager's ``_CHECKPOINT_METADATA``; those folders are expected, so drop exactly that warning."""
+    import logging
+    log = logging.getLogger("absl")
+    if any(getattr(f, "lstp_quiet", False) for f in log.filters):
+        return
+
+    def keep(record: logging.LogRecord) -> bool:
+        msg = record.getMessage()
+        return not (msg.startswith("Metadata file does not exist") and msg.endswith("_CHECKPOINT_METADATA"))
+
+    keep.lstp_quiet = True
+    log.addFilter(keep)
 
 
 def save(run_dir: str | Path, update: int, params: Any, runner: Any, meta: dict, keep: int = 3) -> Path:
-    """Write checkpoint ``update`` atomically and keep the newest ``keep`` checkpoints."""
+    """Write checkpoint ``update`` atomically (orbax CheckpointManager) and keep the newest
+    ``keep`` checkpoints (0: all). A checkpoint of the same update already there is replaced."""
+    ocp = _ocp()
     root = Path(run_dir).absolute() / "checkpoints"
-    root.mkdir(parents=True, exist_ok=True)
-    final = root / f"step_{update:09d}"
-    tmp = root / f".tmp-step_{update:09d}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    ck = _checkpointer()
     params, runner = jax.device_get((params, runner))
     meta = {**meta, "params_sha256": tree_sha256(params)}
-    ck.save(tmp / "params", params)
+    items = {"params": ocp.args.StandardSave(params)}
     if runner is not None:
         meta["runner_sha256"] = tree_sha256(runner)
-        ck.save(tmp / "runner", runner)
-    ck.wait_until_finished()
-    (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True, default=json_default))
-    if final.exists():
-        shutil.rmtree(final)
-    os.rename(tmp, final)  # atomic on one file system
-    done = sorted(p for p in root.iterdir() if p.name.startswith("step_"))
-    for old in done[:-keep] if keep else []:
-        shutil.rmtree(old, ignore_errors=True)
-    return final
+        items["runner"] = ocp.args.StandardSave(runner)
+    # the manager's JSON item takes plain JSON types: numpy values and paths become numbers and strings
+    items[META_ITEM] = ocp.args.JsonSave(json.loads(json.dumps(meta, sort_keys=True, default=json_default)))
+    manager = _manager(root, keep=keep, saving=True)
+    try:
+        if update in manager.all_steps():
+            manager.delete(update)
+        # force: the manager would skip a step below its newest one (after a resume from an earlier step)
+        manager.save(update, args=ocp.args.Composite(**items), force=True)
+        manager.wait_until_finished()
+    finally:
+        manager.close()
+    return root / f"{STEP_PREFIX}_{update:0{STEP_DIGITS}d}"
 
 
 def _short(e: Exception, n: int = 300) -> str:
@@ -156,17 +210,24 @@ def check_finite(ckpt: Path, params: Any) -> None:
 
 
 def clean_partial(run_dir: str | Path) -> list[Path]:
-    """Delete the ``checkpoints/.tmp-*`` folders of saves that were interrupted (their process,
-    named by the folder's pid suffix, is gone); returns the folders removed."""
-    root = Path(run_dir) / "checkpoints"
-    gone = []
-    for tmp in sorted(root.glob(".tmp-*")) if root.is_dir() else []:
+    """Delete the partial folders of saves that were interrupted; returns the folders removed.
+
+    Orbax's (``step_*.orbax-checkpoint-tmp-*``, as orbax recognises them; the manager would also
+    delete them before its next save, silently); the older ``checkpoints/.tmp-*-PID`` of runs
+    saved before the manager once their process is gone."""
+    root = Path(run_dir).absolute() / "checkpoints"
+    if not root.is_dir():
+        return []
+    gone = [root / name for name in _ocp().step.tmp_checkpoints(root)]
+    for tmp in gone:
+        shutil.rmtree(tmp, ignore_errors=True)
+    for tmp in sorted(root.glob(".tmp-*")):
         pid = tmp.name.rsplit("-", 1)[-1]
         if pid.isdigit() and int(pid) != os.getpid() and _alive(int(pid)):
             continue  # another process may be saving right now
         shutil.rmtree(tmp, ignore_errors=True)
         gone.append(tmp)
-    return gone
+    return sorted(gone)
 
 
 def _alive(pid: int) -> bool:
@@ -179,27 +240,54 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def meta_file(ckpt: str | Path) -> Path:
+    """The metadata file of a checkpoint folder: ``meta/meta.json`` (a CheckpointManager step) or
+    ``meta.json`` (a flat folder: shipped, or a step of a run saved before the manager)."""
+    ckpt = Path(ckpt)
+    flat = ckpt / META_NAME
+    return flat if flat.is_file() else ckpt / META_ITEM / META_NAME
+
+
+def is_checkpoint(path: str | Path) -> bool:
+    """Whether ``path`` is one checkpoint folder (of either layout), not a run folder."""
+    return meta_file(path).is_file()
+
+
 def latest(path: str | Path) -> Path:
-    """The newest complete checkpoint folder of a run folder (or ``path`` itself)."""
+    """The newest complete checkpoint folder of a run folder (or ``path`` itself): the
+    CheckpointManager's newest step that holds its metadata (a step folder without one, damaged or
+    not written by this code, is passed over)."""
     p = Path(path)
     if not p.exists():
         raise CheckpointError(f"checkpoint path {str(p)!r} does not exist")
-    if (p / "meta.json").is_file():
+    if is_checkpoint(p):
         return p
     root = p / "checkpoints" if (p / "checkpoints").is_dir() else p
-    cands = sorted(c for c in root.iterdir() if c.is_dir() and c.name.startswith("step_")) if root.is_dir() else []
-    cands = [c for c in cands if (c / "meta.json").is_file()]
-    if not cands:
-        raise CheckpointError(f"no complete checkpoint under {str(p)!r} (expected a run folder with "
-                              f"checkpoints/step_*/meta.json or a checkpoint folder)")
-    return cands[-1]
+    steps = []
+    if root.is_dir():
+        manager = _manager(root.absolute())
+        try:
+            steps = sorted(manager.all_steps(), reverse=True)
+        finally:
+            manager.close()
+    for step in steps:
+        ck = root / f"{STEP_PREFIX}_{step:0{STEP_DIGITS}d}"
+        if is_checkpoint(ck):
+            return ck
+    raise CheckpointError(f"no complete checkpoint under {str(p)!r} (expected a run folder with "
+                          f"checkpoints/step_* or a checkpoint folder)")
 
 
 def read_meta(ckpt: Path) -> dict:
+    """The metadata of a checkpoint folder of either layout (``meta_file``)."""
     try:
-        return json.loads((ckpt / "meta.json").read_text())
+        return json.loads(meta_file(ckpt).read_text())
     except (OSError, json.JSONDecodeError) as e:
-        raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: meta.json unreadable ({e})") from None
+        raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: {_meta_name(ckpt)} unreadable ({e})") from None
+
+
+def _meta_name(ckpt: Path) -> str:
+    return meta_file(ckpt).relative_to(ckpt).as_posix()
 
 
 def load(path: str | Path) -> LoadedPolicy:
@@ -208,7 +296,7 @@ def load(path: str | Path) -> LoadedPolicy:
     meta = read_meta(ckpt)
     for k in ("policy", "env_config", "net_kwargs"):
         if k not in meta:
-            raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: meta.json lacks {k!r}")
+            raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: {_meta_name(ckpt)} lacks {k!r}")
     if not (ckpt / "params").is_dir():
         raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: no params/ folder")
     try:

@@ -16,7 +16,8 @@ naming ``--resume`` and ``--overwrite``; ``--overwrite`` deletes those run files
 in the folder are left alone). So running the no-argument default twice refuses the second time;
 ``python -m lstp_jax.train --overwrite`` (no other flag) runs the embedded default again over
 ``runs/default``. ``--resume`` of a run that already reached ``--total-steps`` says so and saves
-nothing; a partial checkpoint left by a kill during a save (``checkpoints/.tmp-*``) is removed
+nothing; a partial checkpoint left by a kill during a save (orbax's
+``checkpoints/step_*.orbax-checkpoint-tmp*``, or ``checkpoints/.tmp-*`` of older runs) is removed
 when the run is resumed.
 
 Brax-style functional core: ``train(config, progress_fn=None) -> run folder``; the command
@@ -116,6 +117,7 @@ class TrainConfig:
     checkpoint_every: int = 10
     """updates between checkpoints (and always at the end)"""
     keep_checkpoints: int = 3
+    """checkpoints kept in the run folder, the newest (0 keeps every one)"""
     net_hidden: int = 256
     """hidden size of the encoder (SPEC: 256)"""
     compute_dtype: Literal["float32", "bfloat16"] = "bfloat16"
@@ -156,6 +158,7 @@ class TrainConfig:
         need(self.max_steps >= 1, "max_steps", self.max_steps, ">= 1")
         need(self.chunk_updates >= 1, "chunk_updates", self.chunk_updates, ">= 1")
         need(self.checkpoint_every >= 1, "checkpoint_every", self.checkpoint_every, ">= 1")
+        need(self.keep_checkpoints >= 0, "keep_checkpoints", self.keep_checkpoints, ">= 0")
         need(self.net_hidden >= 4 and self.net_hidden % 4 == 0, "net_hidden", self.net_hidden,
              "a multiple of 4 (attention heads) >= 4")
         need(math.isfinite(self.init_log_std) and -5.0 <= self.init_log_std <= 2.0, "init_log_std",

@@ -37,7 +37,8 @@ def lineage(folder: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
     # follow the --init-params chain back: each source's config names the next source
     while config.is_file() and (src := json.loads(config.read_text())["train"].get("init_params")):
         src = Path(src)
-        name = (src if not (src / "meta.json").is_file() else src.parent.parent).name
+        is_ckpt = (src / "meta.json").is_file() or (src / "meta" / "meta.json").is_file()  # either layout
+        name = (src.parent.parent if is_ckpt else src).name
         rows = folder / f"warm_start_{name}_metrics.csv"
         if not rows.is_file():
             break

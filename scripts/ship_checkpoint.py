@@ -6,7 +6,8 @@ that ``lstp_jax.checkpoint.load`` and ``python -m export`` read, for shipping in
 ``--update N`` ships the run's checkpoint of update N instead of the newest (a checkpoint
 selected on an evaluation while the run went on); TRAINING.md then says so.
 
-Copies ``params/`` and ``meta.json`` of the newest checkpoint, plus the run's ``config.json``,
+Copies ``params/`` and the metadata (as ``meta.json``: the flat layout of every shipped checkpoint) of the
+newest checkpoint, plus the run's ``config.json``,
 ``metrics.csv``, ``command.txt`` and ``curriculum.log``, and writes ``TRAINING.md`` with the
 commands, the wall-clock time, agent-steps, throughput and the machine. The full runner state
 (for ``--resume``) stays in the run folder: it is large and not needed to use the policy.
@@ -38,7 +39,7 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
         shutil.rmtree(dest)
     dest.mkdir(parents=True)
     shutil.copytree(ck / "params", dest / "params")
-    shutil.copy(ck / "meta.json", dest / "meta.json")
+    (dest / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
     for name in ("config.json", "command.txt", "curriculum.log"):
         if (run / name).is_file():
             shutil.copy(run / name, dest / name)
@@ -57,7 +58,7 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
             lineage.insert(0, f"# (warm start from {src}: its commands are not on this machine)")
             break
         lineage[:0] = (src_run / "command.txt").read_text().strip().splitlines()
-        src_ck = Path(src) if (Path(src) / "meta.json").is_file() else checkpoint.latest(src_run)
+        src_ck = Path(src) if checkpoint.is_checkpoint(src) else checkpoint.latest(src_run)
         src_meta = checkpoint.read_meta(src_ck)
         sources.insert(0, (src_ck, src_meta))
         if (src_run / "metrics.csv").is_file():

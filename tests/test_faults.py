@@ -73,9 +73,9 @@ def w(tmp_path_factory) -> dict:
     params = {"params": {**pol.params["params"]}}
     params["params"]["actor"] = {k: np.full_like(v, np.nan) for k, v in params["params"]["actor"].items()}
     ck = checkpoint.save(nan, 1, params, None, dict(pol.meta))
-    meta = json.loads((ck / "meta.json").read_text())
+    meta = json.loads(checkpoint.meta_file(ck).read_text())
     meta.pop("params_sha256", None)
-    (ck / "meta.json").write_text(json.dumps(meta))
+    checkpoint.meta_file(ck).write_text(json.dumps(meta))
     exported = export_policy(pol.policy, pol.params, pol.config, base / "exported", dict(pol.meta),
                              net_kwargs=pol.net_kwargs)
     bad_weights = base / "exported-nan"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import chex
 import jax
 import numpy as np
 import pytest
@@ -17,6 +18,15 @@ ROOT = Path(__file__).resolve().parents[1] / "checkpoints"
 SHIPPED = {"lstp": ("lstp", "hs"), "lstp-recipe-s1": ("lstp", "hs"), "gru": ("gru", "hs"), "linear": ("linear", "hs"),
            "cnn": ("cnn", "conventional"), "lstp-conventional": ("lstp", "conventional")}
 PRE_CHECKSUM = {"gru", "linear", "cnn", "lstp-conventional"}
+PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, as the loader before
+    # orbax's CheckpointManager (hand-written retention and renames) returned them
+    "cnn": ("ea3ec46dfd4fb831244355ed00953d17bd06cde42750a31788053cd118455d16", 291941),
+    "gru": ("b142a0f0ea98e079593801d72ce0bc18a0912bb62550b0e30c8c5fb29f403449", 1087621),
+    "linear": ("ab01e5535b71dd6c58f0e3b612e075a9623891b23b90f00cc667bd444c969c32", 758405),
+    "lstp": ("d16b8e929f2fdb37a37ec7b73281cb39fb435cd6def32887c29fd73ea0806f70", 1350789),
+    "lstp-conventional": ("16ae44015da5ad196aa642682bae28a384f41ece79aea14821a7987911758694", 1350789),
+    "lstp-recipe-s1": ("e2a6dcda4084ef426875b2d23c965dc0dc792442ac6d4f5883bb9a661308b8cc", 1350789),
+}
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
@@ -29,6 +39,14 @@ def test_shipped_checkpoint_loads_and_exports(name, tmp_path, capsys):
         assert "params_sha256" not in pol.meta
     else:  # saved with a checksum, which load has verified
         assert "params_sha256" in pol.meta
+    # the parameters: the same values as before, in the tree (and shapes) of the network they are for
+    digest, count = PARAMS[name]
+    assert checkpoint.tree_sha256(pol.params) == digest
+    assert sum(x.size for x in jax.tree.leaves(pol.params)) == count
+    f, b = pol.config.lidar.frames, pol.config.lidar.beam_count
+    fresh = jax.eval_shape(pol.network().init, jax.random.PRNGKey(0), jax.ShapeDtypeStruct((1, f, b), np.float32),
+                           jax.ShapeDtypeStruct((1, 4), np.float32))
+    chex.assert_trees_all_equal_shapes_and_dtypes(pol.params, fresh)
     policy, reward = SHIPPED[name]
     assert pol.policy == policy and pol.meta["train_config"]["reward"] == reward
     assert pol.config.reward.obstacle_reward == reward
@@ -36,7 +54,6 @@ def test_shipped_checkpoint_loads_and_exports(name, tmp_path, capsys):
     assert export_main([str(folder), "--out", str(tmp_path / "x")]) == 0
     capsys.readouterr()
     rng = np.random.default_rng(0)
-    f, b = pol.config.lidar.frames, pol.config.lidar.beam_count
     scans = rng.uniform(0.2, 4.0, (6, f, b)).astype(np.float32)
     goal = np.stack([rng.uniform(0.1, 4.0, 6), rng.uniform(-3, 3, 6)], 1).astype(np.float32)
     vel = np.stack([rng.uniform(0, 1, 6), rng.uniform(-3, 3, 6)], 1).astype(np.float32)

@@ -58,10 +58,10 @@ def test_checkpoint_load_and_errors(tmp_path):
     with pytest.raises(checkpoint.CheckpointError, match="no complete checkpoint"):
         checkpoint.load(tmp_path)
     ck = checkpoint.latest(run)
-    (ck / "meta.json").write_text("{broken")
+    checkpoint.meta_file(ck).write_text("{broken")
     with pytest.raises(checkpoint.CheckpointError, match="corrupt checkpoint"):
         checkpoint.load(ck)
-    # a half-written checkpoint (no meta.json, as a kill during save leaves under .tmp-) is skipped
+    # a half-written checkpoint of the older layout (a kill during a save left it under .tmp-) is skipped
     (run / "checkpoints" / ".tmp-step_000000009-1").mkdir()
     assert checkpoint.latest(run).name.startswith("step_")
 
