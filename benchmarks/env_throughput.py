@@ -68,10 +68,12 @@ if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", "")
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
                                f" --xla_force_host_platform_device_count={os.cpu_count() or 1}").strip()
 
-import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Optional  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -80,6 +82,7 @@ import jax.numpy as jnp  # noqa: E402
 
 from benchmarks.common import compile_time, machine_info, markdown_table, timeit, write_json  # noqa: E402
 from lstp_jax import rng, sensor  # noqa: E402
+from lstp_jax.cli import cli_fail, parse  # noqa: E402
 from lstp_jax.config import SHAPES, preset  # noqa: E402
 from lstp_jax.dynamics import command_from_action  # noqa: E402
 from lstp_jax.env import NavEnv  # noqa: E402
@@ -552,45 +555,61 @@ def run_peer_elsewhere(python: str, args) -> dict:
         return {**data["peer"], "machine": data["machine"]}
 
 
+@dataclass(frozen=True)
+class EnvThroughputConfig:
+    """``python benchmarks/env_throughput.py``: every field is a flag (comma lists as in ``--envs 16,64,256``)."""
+
+    presets: str = "single-30,multi-10"
+    """comma-separated presets to time"""
+    envs: str = "16,64,256"
+    """comma-separated batch sizes (environments)"""
+    steps: int = 256
+    """steps per timed lax.scan"""
+    repeats: int = 3
+    """timed repeats (median and min reported)"""
+    no_components: bool = False
+    """leave out the per-component timings (scan, step_core, reset)"""
+    no_jaxnav: bool = False
+    """leave out the JaxNav peer comparison"""
+    devices: Optional[str] = None
+    """comma-separated host-device counts to shard the env batch over, besides 1 (None: all)"""
+    peer_only: bool = False
+    """only the NavEnv / JaxNav comparison (at the last --envs size)"""
+    peer_repeats: int = 5
+    """interleaved repeats of the peer comparison"""
+    jaxnav_variants: str = "default,matched"
+    """comma-separated JaxNav configurations to run (JAXNAV_VARIANTS: default, matched, ...)"""
+    peer_worlds: str = "own,jaxnav"
+    """NavEnv worlds: own (multi-10's generator), jaxnav (JaxNav's sampled maps and starts)"""
+    no_jaxnav_step_env: bool = False
+    """leave out the JaxNav row without auto-reset (JaxNav.step_env)"""
+    jaxnav_python: Optional[str] = None
+    """where jaxmarl is not importable here: an interpreter that has it (e.g. a venv's bin/python, with
+    this project's dependencies, tyro included), which runs the peer comparison (both simulators, this
+    script) in one process"""
+    quick: bool = False
+    """a short run: --envs 64 --steps 64 --repeats 2 --peer-repeats 3"""
+    json: Optional[str] = None
+    """write the results as JSON here"""
+
+
 def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--presets", default="single-30,multi-10")
-    p.add_argument("--envs", default="16,64,256")
-    p.add_argument("--steps", type=int, default=256)
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--no-components", action="store_true")
-    p.add_argument("--no-jaxnav", action="store_true")
-    p.add_argument("--devices", default=None,
-                   help="comma-separated host-device counts to shard the env batch over, besides 1 (default: all)")
-    p.add_argument("--peer-only", action="store_true",
-                   help="only the NavEnv / JaxNav comparison (at the last --envs size)")
-    p.add_argument("--peer-repeats", type=int, default=5, help="interleaved repeats of the peer comparison")
-    p.add_argument("--jaxnav-variants", default="default,matched",
-                   help=f"JaxNav configurations to run, of {sorted(JAXNAV_VARIANTS)}")
-    p.add_argument("--peer-worlds", default="own,jaxnav",
-                   help="NavEnv worlds: own (multi-10's generator), jaxnav (JaxNav's sampled maps and starts)")
-    p.add_argument("--no-jaxnav-step-env", action="store_true",
-                   help="leave out the JaxNav row without auto-reset (JaxNav.step_env)")
-    p.add_argument("--jaxnav-python", default=None,
-                   help="where jaxmarl is not importable here: an interpreter that has it (e.g. a venv's "
-                        "bin/python), which runs the peer comparison (both simulators, this script) in one process")
-    p.add_argument("--quick", action="store_true")
-    p.add_argument("--json", default=None)
-    args = p.parse_args(argv)
+    args = parse(EnvThroughputConfig, argv, prog="python benchmarks/env_throughput.py",
+                 description=__doc__.split("\n")[0])
     if args.quick:
-        args.envs, args.steps, args.repeats, args.peer_repeats = "64", 64, 2, 3
+        args = dataclasses.replace(args, envs="64", steps=64, repeats=2, peer_repeats=3)
     bad = set(args.jaxnav_variants.split(",")) - set(JAXNAV_VARIANTS)
     if bad:
-        p.error(f"--jaxnav-variants: unknown {sorted(bad)}; known {sorted(JAXNAV_VARIANTS)}")
+        raise SystemExit(cli_fail(f"--jaxnav-variants: unknown {sorted(bad)}; known {sorted(JAXNAV_VARIANTS)}"))
     if set(args.peer_worlds.split(",")) - {"own", "jaxnav"}:
-        p.error("--peer-worlds: own and/or jaxnav")
+        raise SystemExit(cli_fail("--peer-worlds: own and/or jaxnav"))
     if args.peer_only:
         return _peer_main(args)
     presets = [s for s in args.presets.split(",") if s]
     n_dev = len(jax.devices())
     dev_counts = sorted({1} | ({int(d) for d in args.devices.split(",")} if args.devices else {n_dev}))
     if max(dev_counts) > n_dev:
-        p.error(f"--devices {args.devices}: only {n_dev} devices visible")
+        raise SystemExit(cli_fail(f"--devices {args.devices}: only {n_dev} devices visible"))
     sizes = [int(s) for s in args.envs.split(",") if s]
     rows, comp_rows, vmap_rows, results = [], [], [], []
     for name in presets:

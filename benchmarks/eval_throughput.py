@@ -17,12 +17,14 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
-import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Optional  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -31,7 +33,7 @@ import jax.numpy as jnp  # noqa: E402
 
 from benchmarks.common import machine_info  # noqa: E402
 from lstp_jax import evaluate as ev  # noqa: E402
-from lstp_jax.cli import write_json  # noqa: E402
+from lstp_jax.cli import parse, write_json  # noqa: E402
 from lstp_jax.policies import PolicySpec, resolve_policy  # noqa: E402
 from lstp_jax.protocols import episode_keys, eval_config, sample_scenes  # noqa: E402
 
@@ -81,15 +83,27 @@ def bench(spec: PolicySpec, protocol: str, batch_agents: int, chunk: int, rounds
             "est_1000_trials_s": None}
 
 
+@dataclass(frozen=True)
+class EvalThroughputConfig:
+    """``python benchmarks/eval_throughput.py``: every field is a flag."""
+
+    policies: str = "orca,lstp"
+    """comma list of orca, lstp, gru, linear, cnn"""
+    protocols: str = "table1,table2"
+    """comma list of evaluation protocols"""
+    batch_agents: int = 256
+    """agents per evaluation batch"""
+    chunk: int = 50
+    """steps per jitted chunk"""
+    rounds: int = 3
+    """timed rounds (the median is reported)"""
+    json: Optional[str] = None
+    """write the results as JSON here"""
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--policies", default="orca,lstp", help="comma list of orca, lstp, gru, linear, cnn")
-    ap.add_argument("--protocols", default="table1,table2")
-    ap.add_argument("--batch-agents", type=int, default=256)
-    ap.add_argument("--chunk", type=int, default=50)
-    ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--json", default=None)
-    args = ap.parse_args(argv)
+    args = parse(EvalThroughputConfig, argv, prog="python benchmarks/eval_throughput.py",
+                 description=__doc__.split("\n\n")[0])
     rows = []
     for p in args.policies.split(","):
         spec = policy_spec(p.strip())
@@ -111,7 +125,7 @@ def main(argv=None) -> int:
               f"{r['est_1000_trials_s']:.0f} |")
     print("\n~s per 1000 trials assumes 600 steps per trial on average (no early-finish savings).")
     if args.json:
-        write_json(args.json, {"machine": m, "args": vars(args), "results": rows})
+        write_json(args.json, {"machine": m, "args": dataclasses.asdict(args), "results": rows})
     return 0
 
 

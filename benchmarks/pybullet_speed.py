@@ -21,13 +21,14 @@ numbers: on a shared CPU they move with it.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
@@ -36,6 +37,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import timeit  # noqa: E402
+from lstp_jax.cli import parse  # noqa: E402
 from lstp_jax.config import preset  # noqa: E402
 from lstp_jax.env import NavEnv  # noqa: E402
 from lstp_jax.scenario import sample_scene_checked  # noqa: E402
@@ -152,14 +154,25 @@ def markdown(r: dict) -> str:
     return "\n".join(lines)
 
 
+@dataclass(frozen=True)
+class PybulletSpeedConfig:
+    """``python benchmarks/pybullet_speed.py``: every field is a flag."""
+
+    steps: int = 300
+    """control steps per timed rollout"""
+    repeats: int = 3
+    """timed repeats"""
+    seed: int = 0
+    """scene seed"""
+    batch: int = 64
+    """environments in the surrogate's batch"""
+    json: Optional[str] = None
+    """write the results as JSON here"""
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--steps", type=int, default=300)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--batch", type=int, default=64)
-    ap.add_argument("--json", default=None)
-    args = ap.parse_args(argv)
+    args = parse(PybulletSpeedConfig, argv, prog="python benchmarks/pybullet_speed.py",
+                 description=__doc__.split("\n\n")[0])
     if args.steps < 1 or args.repeats < 1 or args.batch < 1:
         print("error: --steps, --repeats and --batch must be >= 1", file=sys.stderr)
         return 2

@@ -24,7 +24,6 @@ Prints a table (median, p99, max in ms); ``--json OUT`` writes the numbers.
 """
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import shutil
@@ -37,7 +36,9 @@ import tempfile
 import threading
 import time
 import xmlrpc.client
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -46,6 +47,7 @@ import numpy as np  # noqa: E402
 
 from export.ros_node import NavCore, ensure_rospy_path  # noqa: E402
 from export.runtime import Policy  # noqa: E402
+from lstp_jax.cli import parse  # noqa: E402
 
 SYSTEM_PY = "/usr/bin/python3"
 
@@ -203,14 +205,24 @@ def run_mode(peer, trigger, trials, rng, master_env, policy_dir, rate):
             node.kill()
 
 
+@dataclass(frozen=True)
+class RosLatencyConfig:
+    """``python benchmarks/ros_latency.py``: every field is a flag."""
+
+    policy: Optional[Path] = None
+    """exported policy directory (None: export checkpoints/lstp)"""
+    trials: int = 500
+    """scan-triggered trials"""
+    timer_trials: int = 60
+    """timer-triggered trials (0.5 s each)"""
+    rate: Optional[float] = None
+    """node rate for the timer mode (None: the policy's)"""
+    json: Optional[Path] = None
+    """write the numbers as JSON here"""
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--policy", type=Path, help="exported policy directory (default: export checkpoints/lstp)")
-    ap.add_argument("--trials", type=int, default=500, help="scan-triggered trials")
-    ap.add_argument("--timer-trials", type=int, default=60, help="timer-triggered trials (0.5 s each)")
-    ap.add_argument("--rate", type=float, default=None, help="node rate for the timer mode (default: policy's)")
-    ap.add_argument("--json", type=Path)
-    args = ap.parse_args(argv)
+    args = parse(RosLatencyConfig, argv, prog="python benchmarks/ros_latency.py", description=__doc__.splitlines()[0])
     if not ensure_rospy_path() or shutil.which("rosmaster") is None or not os.access(SYSTEM_PY, os.X_OK):
         print("error: needs the Debian ROS 1 packages (see README 'Running on a TurtleBot3')", file=sys.stderr)
         return 2

@@ -29,14 +29,15 @@ os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
                            " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1").strip()
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
-import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Optional  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -131,12 +132,21 @@ def table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+@dataclass(frozen=True)
+class RuntimeHzConfig:
+    """``python benchmarks/runtime_hz.py``: every field is a flag."""
+
+    policies: str = "lstp,gru,linear,cnn"
+    """comma list of shipped checkpoints to time"""
+    seconds: float = 1.0
+    """timing per policy and backend"""
+    json: Optional[Path] = None
+    """write the results as JSON here"""
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--policies", default="lstp,gru,linear,cnn")
-    ap.add_argument("--seconds", type=float, default=1.0, help="timing per policy and backend")
-    ap.add_argument("--json", type=Path, default=None, help="write the results as JSON here")
-    args = ap.parse_args(argv)
+    from lstp_jax.cli import parse
+    args = parse(RuntimeHzConfig, argv, prog="python benchmarks/runtime_hz.py", description=__doc__.splitlines()[0])
     import jax
 
     rows = run([p.strip() for p in args.policies.split(",") if p.strip()], args.seconds)

@@ -17,12 +17,14 @@ it (bfloat16 matmuls run at a higher rate on CPUs with AMX / AVX512-BF16, so the
 """
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import os
 import platform
 import sys
 import time
+from dataclasses import dataclass
+from typing import Literal, Optional
 
 
 def _early_devices(argv: list[str]) -> int:
@@ -45,6 +47,7 @@ if _early_devices(sys.argv[1:]) > 1 and "xla_force_host_platform_device_count" n
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+from lstp_jax.cli import parse  # noqa: E402
 from lstp_jax.config import preset  # noqa: E402
 from lstp_jax.env import NavEnv  # noqa: E402
 from lstp_jax.networks import make_network, network_kwargs, param_count  # noqa: E402
@@ -121,24 +124,36 @@ def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, update
     }
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policies", nargs="+", default=["lstp", "gru", "linear", "cnn"])
-    ap.add_argument("--preset", default="single-30")
-    ap.add_argument("--num-envs", type=int, default=16)
-    ap.add_argument("--rollout-len", type=int, default=256)
-    ap.add_argument("--updates", type=int, default=2)
-    ap.add_argument("--compute-dtypes", nargs="+", default=["float32", "bfloat16"],
-                    help="network matmul dtypes to time side by side (float32: the exact path of the code "
-                         "before mixed precision; bfloat16: the trainer's default)")
-    ap.add_argument("--devices", type=int, nargs="+", default=[1],
-                    help="host-device counts to time side by side (>1: the env batch and the PPO minibatches "
-                         "sharded over XLA host devices, one per core, data parallel; the trainer's --devices)")
-    ap.add_argument("--json", default=None)
-    ap.add_argument("--quick", action="store_true", help="rollout 64, 1 timed update")
-    a = ap.parse_args()
+@dataclass(frozen=True)
+class TrainThroughputConfig:
+    """``python benchmarks/train_throughput.py``: every field is a flag."""
+
+    policies: tuple[Literal["lstp", "gru", "linear", "cnn"], ...] = ("lstp", "gru", "linear", "cnn")
+    """policies to time"""
+    preset: str = "single-30"
+    """environment preset"""
+    num_envs: int = 16
+    """environments in the rollout batch"""
+    rollout_len: int = 256
+    """rollout steps per update (SPEC: 256)"""
+    updates: int = 2
+    """timed updates (after one compiled)"""
+    compute_dtypes: tuple[Literal["float32", "bfloat16"], ...] = ("float32", "bfloat16")
+    """network matmul dtypes to time side by side (float32: the exact path of the code before mixed
+    precision; bfloat16: the trainer's default)"""
+    devices: tuple[int, ...] = (1,)
+    """host-device counts to time side by side (>1: the env batch and the PPO minibatches sharded over
+    XLA host devices, one per core, data parallel; the trainer's --devices)"""
+    json: Optional[str] = None
+    """write the results as JSON here"""
+    quick: bool = False
+    """rollout 64, 1 timed update"""
+
+
+def main(argv: list[str] | None = None) -> None:
+    a = parse(TrainThroughputConfig, argv, prog="python benchmarks/train_throughput.py", description=__doc__)
     if a.quick:
-        a.rollout_len, a.updates = 64, 1
+        a = dataclasses.replace(a, rollout_len=64, updates=1)
     rate = matmul_rate()
     rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, rate, dt, d)
             for p in a.policies for d in a.devices for dt in a.compute_dtypes]

@@ -18,11 +18,12 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
-import argparse  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Optional  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -31,6 +32,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks.common import machine_info, markdown_table, write_json  # noqa: E402
+from lstp_jax.cli import parse  # noqa: E402
 from lstp_jax.env import NavEnv  # noqa: E402
 from lstp_jax.wrappers import NavGymEnv, NavParallelEnv, NavVectorEnv, make_config  # noqa: E402
 
@@ -128,15 +130,27 @@ def bench_parallel(steps: int, repeats: int, rng) -> dict:
             "ms_per_step": 1e3 / statistics.median(calls)}
 
 
+@dataclass(frozen=True)
+class WrapperThroughputConfig:
+    """``python benchmarks/wrapper_throughput.py``: every field is a flag."""
+
+    config: str = "single-30"
+    """environment preset of the wrappers"""
+    envs: str = "1,16,64,256"
+    """comma-separated batch sizes of NavVectorEnv"""
+    steps: int = 300
+    """steps per timed run"""
+    repeats: int = 3
+    """timed repeats"""
+    no_single: bool = False
+    """leave out the single-environment wrappers (NavGymEnv, NavParallelEnv)"""
+    json: Optional[Path] = None
+    """write the results as JSON here"""
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="single-30")
-    ap.add_argument("--envs", default="1,16,64,256")
-    ap.add_argument("--steps", type=int, default=300)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--no-single", action="store_true")
-    ap.add_argument("--json", type=Path)
-    args = ap.parse_args(argv)
+    args = parse(WrapperThroughputConfig, argv, prog="python benchmarks/wrapper_throughput.py",
+                 description=__doc__.splitlines()[0])
     rng = np.random.default_rng(0)
     rows = [bench_vector(args.config, int(e), args.steps, args.repeats, rng) for e in args.envs.split(",")]
     if not args.no_single:

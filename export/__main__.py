@@ -7,16 +7,28 @@ for a checkpoint that does not load or does not fit its network.
 """
 from __future__ import annotations
 
-import argparse
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+from lstp_jax.cli import parse
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """``python -m export``: the checkpoint and where to write."""
+
+    checkpoint: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="CKPT")]
+    """checkpoint path (as written by lstp_jax.train)"""
+    out: Path
+    """output directory"""
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m export", description=__doc__.splitlines()[0])
-    ap.add_argument("checkpoint", help="checkpoint path (as written by lstp_jax.train)")
-    ap.add_argument("--out", required=True, type=Path, help="output directory")
-    args = ap.parse_args(argv)
+    args = parse(ExportConfig, argv, prog="python -m export", description=__doc__.splitlines()[0])
 
     from export import export_policy
     from lstp_jax.checkpoint import load

@@ -78,3 +78,51 @@ def json_default(o):
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def parse(config: type, argv: Sequence[str] | None, prog: str, description: str | None = None, default: Any = None):
+    """Parse ``argv`` (None: ``sys.argv[1:]``) into the frozen dataclass ``config`` with tyro: one
+    flag per field, named as the field with ``-`` for ``_``, its docstring the ``--help`` text; a
+    bool field is one flag that sets it to the other value of its default (``no_progress: bool =
+    False`` is ``--no-progress``, as argparse's ``store_true`` was). A command line tyro refuses
+    (an unknown flag, a value of the wrong type, a missing required flag) exits with status 2 and
+    one line ``error: ...`` naming the flag, not tyro's multi-line box."""
+    import contextlib
+    import io
+
+    import tyro
+    argv = sys.argv[1:] if argv is None else list(argv)
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(buf):
+            return tyro.cli(config, args=argv, prog=prog, description=description, default=default,
+                            config=(tyro.conf.FlagCreatePairsOff,))
+    except SystemExit as e:
+        if e.code not in (0, None):
+            print(f"error: {_one_line(buf.getvalue()) or 'bad command line'} (see {prog} --help)", file=sys.stderr)
+            raise SystemExit(2) from None
+        sys.stderr.write(buf.getvalue())
+        raise
+
+
+def _one_line(text: str) -> str:
+    """The first paragraph of tyro's error box on one line, after its title."""
+    title, body = "", []
+    for raw in text.splitlines():
+        s = raw.strip()
+        if s.startswith("╭"):
+            if body:
+                break
+            title = s.strip("╭╮─ ")
+            continue
+        inner = s.strip("│").strip()
+        if s.startswith("╰") or (inner and set(inner) <= {"─"}) or (not inner and body):
+            if body:
+                break
+            continue
+        if inner:
+            body.append(inner)
+    msg = " ".join(body)
+    if title and msg and not msg.lower().startswith(title.lower()):
+        return f"{title}: {msg}"
+    return msg or title

@@ -19,17 +19,18 @@ dynamics are left out: this is an upper bound for SR, not a prediction.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .cli import parse
 from .config import Config
 from .geometry import footprint_sdf
 from .types import Obstacles
@@ -235,17 +236,30 @@ def _fmt(v):
     return "-" if v is None else f"{v:.1f}"
 
 
+@dataclass(frozen=True)
+class FeasibilityConfig:
+    """``python -m lstp_jax.feasibility``: every field is a flag."""
+
+    protocol: str = "table1"
+    """an evaluation protocol of the random layout (table1, table2)"""
+    episodes: Optional[int] = None
+    """episodes (None: the protocol's)"""
+    seed: int = 0
+    """evaluation seed (as lstp_jax.evaluate --seed)"""
+    res: float = 0.02
+    """grid cell, m, in (0, 0.1]"""
+    records: Optional[str] = None
+    """an lstp_jax.evaluate --json file of the same protocol and seed"""
+    json: Optional[str] = None
+    """write the per-trial path lengths and the summary here"""
+    plot: Optional[str] = None
+    """draw up to 6 infeasible trials to this PNG"""
+    no_progress: bool = False
+    """no progress bar"""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m lstp_jax.feasibility", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--protocol", default="table1", help="an evaluation protocol of the random layout (table1, table2)")
-    ap.add_argument("--episodes", type=int, default=None, help="episodes (default: the protocol's)")
-    ap.add_argument("--seed", type=int, default=0, help="evaluation seed (as lstp_jax.evaluate --seed)")
-    ap.add_argument("--res", type=float, default=0.02, help="grid cell, m")
-    ap.add_argument("--records", default=None, help="an lstp_jax.evaluate --json file of the same protocol and seed")
-    ap.add_argument("--json", default=None, help="write the per-trial path lengths and the summary here")
-    ap.add_argument("--plot", default=None, help="draw up to 6 infeasible trials to this PNG")
-    ap.add_argument("--no-progress", action="store_true")
-    a = ap.parse_args(argv)
+    a = parse(FeasibilityConfig, argv, prog="python -m lstp_jax.feasibility", description=__doc__.split("\n\n")[0])
     if not (0 < a.res <= 0.1):
         print(f"error: --res {a.res} must be in (0, 0.1] m", file=sys.stderr)
         return 2
