@@ -12,6 +12,15 @@ and the environment re-draws the whole scene at ``episode.max_steps`` (truncatio
 evaluation mode (``config.eval_mode()``) nothing is reset: finished agents freeze in place as
 static disks and ``info["active"]`` says who is still running.
 
+Every step's ``info`` also says what each collision hit (``contact_info``): ``hit_kind``
+(``HIT_KINDS``: 0 none, 1 robot, 2 obstacle, 3 wall), ``hit_index`` (the other robot's agent
+index or the obstacle's slot in ``scene.obstacles``; -1 when none), ``hit_speed`` (m/s, the
+norm of the relative velocity), ``hit_closing_speed`` (m/s, its component along the contact
+direction; > 0 approaching) and ``hit_bearing`` (rad, direction of the contact in the robot's
+frame, 0 = dead ahead, > 0 to the left; ``hit_direction`` (A, 2) the world-frame vector to the
+contact), set where ``info["collided"]``. They are outputs only:
+nothing else in the step depends on them.
+
 ``batch_reset`` / ``batch_step`` run many environments at once and compute the (costly) scene
 re-draw only on steps where some environment needs it (``lax.cond`` outside ``vmap``); this is
 what the trainer uses.
@@ -27,10 +36,14 @@ from flax import struct
 from . import dynamics, reward as reward_mod, rng, sensor
 from .batching import cond_any, lazy_where
 from .config import Config
-from .geometry import clearance, disk_gap
+from .geometry import clearance, disk_gap, footprint_sdf, nearest_point
 from .replay import ReplayBuffer, Snapshot, init_buffer, restore_target, write
 from .scenario import load_scenario, sample_scene
-from .types import Observation, Scene
+from .types import WALL_SHAPE_ID, Obstacles, Observation, Scene
+
+HIT_NONE, HIT_ROBOT, HIT_OBSTACLE, HIT_WALL = 0, 1, 2, 3
+HIT_KINDS = ("none", "robot", "obstacle", "wall")
+"""``info["hit_kind"]`` codes: what a collision hit (index = code)."""
 
 
 def _zero_invalid(cmd: jax.Array, given: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -46,6 +59,61 @@ def _check_finite(checkify, prefix: str, tree) -> None:
         if jnp.issubdtype(jnp.asarray(leaf).dtype, jnp.floating):
             name = prefix + jax.tree_util.keystr(path).replace("['", ".").replace("']", "")
             checkify.check(jnp.all(jnp.isfinite(leaf)), f"non-finite {name}")
+
+
+def contact_info(pos: jax.Array, yaw: jax.Array, vel_xy: jax.Array, obs: Obstacles,
+                 robot_radius: float) -> dict:
+    """What each robot's disk is closest to, the contact of a collision: dict of (A,) arrays.
+
+    ``kind`` (``HIT_ROBOT`` / ``HIT_OBSTACLE`` / ``HIT_WALL``: the nearest of the clearances that
+    ``lstp_jax.geometry.clearance`` takes the minimum of; a robot on a tie), ``index`` (the other
+    robot's index or the obstacle's slot in ``obs``), ``gap`` (m, that clearance), ``bearing``
+    (rad in (-pi, pi], direction from the robot's centre to the other robot's centre or to the
+    nearest point of the footprint, in the robot's frame: 0 ahead, > 0 left), ``speed`` (m/s,
+    |v_i - v_j|, world-frame velocities ``vel_xy`` (A, 2); 0 for an obstacle) and
+    ``closing_speed`` (m/s, (v_i - v_j) . unit contact direction: > 0 approaching); ``direction``
+    (A, 2): the world-frame vector from the centre to the other centre / the nearest point (its
+    angle minus the yaw is ``bearing``; XLA's vectorised arctan2 / sin / cos can differ in the
+    last bits with the batch width, so ``lstp_jax.evaluate`` takes the angle on the host from
+    this vector and the yaw, which are bit-identical whatever the batching)."""
+    a = pos.shape[0]
+    big = jnp.float32(1e9)
+    dx = pos[None, :, 0] - pos[:, None, 0]  # (i, j): other j minus self i
+    dy = pos[None, :, 1] - pos[:, None, 1]
+    dd = jnp.where(jnp.eye(a, dtype=bool), big, dx * dx + dy * dy)
+    j_rob = jnp.argmin(dd, axis=-1)
+    g_rob = jnp.sqrt(jnp.take_along_axis(dd, j_rob[:, None], -1)[:, 0]) - 2.0 * robot_radius
+    if obs.count > 0:
+        sdf = footprint_sdf(pos, obs) - robot_radius  # (A, M)
+        j_obs = jnp.argmin(sdf, axis=-1)
+        g_obs = jnp.take_along_axis(sdf, j_obs[:, None], -1)[:, 0]
+        near = jnp.take_along_axis(nearest_point(pos, obs), j_obs[:, None, None], 1)[:, 0]  # (A, 2)
+        wall = obs.shape[j_obs] == WALL_SHAPE_ID
+    else:
+        j_obs = jnp.zeros((a,), jnp.int32)
+        g_obs = jnp.full((a,), big)
+        near = pos
+        wall = jnp.zeros((a,), bool)
+    robot = g_rob <= g_obs
+    kind = jnp.where(robot, HIT_ROBOT, jnp.where(wall, HIT_WALL, HIT_OBSTACLE)).astype(jnp.int32)
+    index = jnp.where(robot, j_rob, j_obs).astype(jnp.int32)
+    target = jnp.where(robot[:, None], pos[j_rob], near)
+    d = target - pos
+    dn = jnp.sqrt(jnp.sum(d * d, -1))
+    bearing = jnp.arctan2(d[:, 1], d[:, 0]) - yaw
+    bearing = jnp.arctan2(jnp.sin(bearing), jnp.cos(bearing))
+    rel = vel_xy - jnp.where(robot[:, None], vel_xy[j_rob], 0.0)
+    speed = jnp.sqrt(jnp.sum(rel * rel, -1))
+    closing = jnp.sum(rel * d, -1) / jnp.maximum(dn, 1e-9)
+    return {"kind": kind, "index": index, "gap": jnp.where(robot, g_rob, g_obs), "bearing": bearing,
+            "direction": d, "speed": speed, "closing_speed": closing}
+
+
+def world_velocity(vel: jax.Array, lateral: jax.Array, yaw: jax.Array) -> jax.Array:
+    """World-frame velocity (A, 2) of body speeds (v forward, ``lateral`` to the left) at ``yaw``."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    v = vel[..., 0]
+    return jnp.stack([v * c - lateral * s, v * s + lateral * c], -1)
 
 
 @struct.dataclass
@@ -211,6 +279,7 @@ class NavEnv:
         frac = jnp.where(blocked, lo, 1.0)
         frac = jnp.where(active, frac, 0.0)
         pos, yaw = pose_at(frac)
+        vel_drive = vel  # this step's velocity before the cut at contact (the impact velocity)
         vel = jnp.where(blocked[:, None], vel * frac[:, None], vel)
 
         # 3. events
@@ -224,6 +293,12 @@ class NavEnv:
         t = state.t + 1
         truncated = jnp.broadcast_to(t >= cfg.episode.max_steps, arrived.shape)
         terminated = arrived | collided
+        # what the collision hit (outputs only: nothing below depends on them)
+        hit = contact_info(pos, yaw, world_velocity(vel_drive, lateral, yaw), obs_geo, rb.radius)
+        hit = {"hit_kind": jnp.where(collided, hit["kind"], HIT_NONE),
+               "hit_index": jnp.where(collided, hit["index"], -1),
+               **{"hit_" + k: jnp.where(collided, hit[k], 0.0) for k in ("speed", "closing_speed", "bearing")},
+               "hit_direction": jnp.where(collided[:, None], hit["direction"], 0.0)}
 
         # 4. local replay (training); the re-spawn / new-goal draws are ``_respawn``'s
         collisions = state.collisions + collided.astype(jnp.int32)
@@ -252,7 +327,7 @@ class NavEnv:
         return dict(pos=pos, yaw=yaw, wheels=wheels, vel=vel, goal=state.goal, collisions=collisions,
                     restored=restored, respawned=respawned, new_goal=new_goal, back_frames=back_frames,
                     arrived=arrived, collided=collided, truncated=truncated, terminated=terminated,
-                    clr=clr, dist=dist, measure=measure, t=t, cmd=cmd, k_scan=k_scan, k_spawn=k_spawn)
+                    clr=clr, dist=dist, measure=measure, t=t, cmd=cmd, k_scan=k_scan, k_spawn=k_spawn, hit=hit)
 
     def _finish(self, state: EnvState, mid: dict):
         """Steps 5-6 of ``step_core``: sense at the final poses, reward, replay-buffer write."""
@@ -291,7 +366,7 @@ class NavEnv:
         info = {
             "arrived": arrived, "collided": collided, "truncated": truncated & active,
             "terminated": terminated, "clearance": mid["clr"], "restored": restored, "respawned": respawned,
-            "active": active_next, "ep_steps": ep_steps, "cmd": mid["cmd"],
+            "active": active_next, "ep_steps": ep_steps, "cmd": mid["cmd"], **mid["hit"],
         }
         ep_steps = jnp.where(terminated, 0, ep_steps) if train else ep_steps
         new_state = EnvState(scene=state.scene, pos=pos, yaw=yaw, wheels=mid["wheels"], vel=mid["vel"],

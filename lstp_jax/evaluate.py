@@ -9,9 +9,10 @@ Each POLICY is a run folder (its newest checkpoint), a checkpoint folder, or ``o
 ``lstp_jax.orca``). It prints one markdown table in the paper's layout (with the paper's rows
 beside it); ``--json`` writes ``{"protocol", "command", "results": [...]}`` with one summary per
 policy (``policy``, ``protocol``, ``trials``, ``SR``, ``CR``, ``TR`` in percent, ``AS`` in steps,
-``SR_ci`` ... 95 % Wilson intervals in percent, the settings, and ``records``: one
-``{"episode", "agent", "outcome", "steps"}`` per agent-trial). A missing or broken checkpoint is
-reported (exit code 2, naming the path) before any work starts. Python API:
+``SR_ci`` ... 95 % Wilson intervals in percent, the settings, ``collision_kinds`` (collisions per
+kind: robot, obstacle, wall) and ``records``: one ``{"episode", "agent", "outcome", "steps",
+"hit"}`` per agent-trial, ``hit`` = what a collision hit (``metrics.make_records``), else null).
+A missing or broken checkpoint is reported (exit code 2, naming the path) before any work starts. Python API:
 ``evaluate_policy(policy_or_path, protocol, episodes, seed, ...) -> dict``.
 
 Protocols, evaluation configs, episode keys and scene sampling are in ``lstp_jax.protocols``
@@ -60,7 +61,7 @@ from . import metrics
 from .checkpoint import CheckpointError
 from .cli import bad_counts, cli_fail, code_version, write_json
 from .config import Config
-from .env import NavEnv
+from .env import HIT_KINDS, NavEnv
 from .policies import PolicySpec, make_actor, resolve_policy
 from .protocols import EVAL_SEED_BASE, PROTOCOLS, Protocol, episode_keys, eval_config, get_protocol, \
     sample_scenes, table_notes
@@ -79,16 +80,24 @@ class _Runner:
             keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(ep_keys)
             return jax.vmap(env.reset_to)(keys, scenes)
 
-        def run_chunk(params, state, obs, ep_keys, arrived, collided):
+        def run_chunk(params, state, obs, ep_keys, arrived, collided, hit=None):
+            hit = _no_hits(arrived.shape) if hit is None else hit
+
             def step(carry, _):
-                state, obs, arrived, collided = carry
+                state, obs, arrived, collided, hit = carry
                 ks = jax.vmap(lambda k, t: jax.random.split(jax.random.fold_in(jax.random.fold_in(k, 2), t)))(
                     ep_keys, state.t)
                 cmd = actor(params, ks[:, 1], state, obs)
                 state, obs, _, _, info = jax.vmap(env.step_command)(ks[:, 0], state, cmd)
-                return (state, obs, arrived | info["arrived"], collided | info["collided"]), (state.pos, state.active)
+                # what the (first) collision hit, latched (an agent freezes at it)
+                col = info["collided"]
+                new = dict(info, hit_yaw=state.yaw)
+                hit = {k: jnp.where(col.reshape(col.shape + (1,) * (v.ndim - col.ndim)), new[k], v)
+                       for k, v in hit.items()}
+                return ((state, obs, arrived | info["arrived"], collided | info["collided"], hit),
+                        (state.pos, state.active))
 
-            carry, (pos, active) = jax.lax.scan(step, (state, obs, arrived, collided), None, length=chunk)
+            carry, (pos, active) = jax.lax.scan(step, (state, obs, arrived, collided, hit), None, length=chunk)
             return carry, pos, active
 
         self.reset = jax.jit(reset)
@@ -109,6 +118,19 @@ def _runner(spec: PolicySpec, cfg: Config, stochastic: bool, chunk: int) -> _Run
     return _RUNNERS[key]
 
 
+HIT_FIELDS = ("hit_kind", "hit_index", "hit_speed", "hit_closing_speed", "hit_direction", "hit_yaw")
+"""The ``NavEnv`` step-info fields of a collision that the evaluation keeps per agent-trial, plus
+the robot's yaw at it (``hit_yaw``): the bearing is taken from ``hit_direction`` and ``hit_yaw``
+on the host (float64 of bit-identical inputs), so the records do not depend on the batching."""
+
+
+def _no_hits(shape: tuple[int, ...]) -> dict:
+    out = {"hit_kind": jnp.zeros(shape, jnp.int32), "hit_index": jnp.full(shape, -1, jnp.int32)}
+    out.update({k: jnp.zeros(shape, jnp.float32) for k in ("hit_speed", "hit_closing_speed", "hit_yaw")})
+    out["hit_direction"] = jnp.zeros(shape + (2,), jnp.float32)
+    return out
+
+
 def _take(tree, idx):
     idx = jnp.asarray(np.asarray(idx, np.int32))
     return jax.tree.map(lambda x: x[idx], tree)
@@ -118,8 +140,9 @@ def run_episodes(runner: _Runner, params: Any, scenes: Scene, keys: jax.Array, e
                  batch: int, record: Sequence[int] = (), bar=None) -> dict:
     """Run every episode (index i into ``scenes``/``keys``, labelled ``episodes[i]``) to its end.
 
-    Returns arrays (n, A) ``arrived``, ``collided``, ``steps`` and, for the positions ``record``
-    (indices into episodes), trajectories (T+1, A, 2) from the start pose."""
+    Returns arrays (n, A) ``arrived``, ``collided``, ``steps``, ``hit`` (a dict of (n, A) arrays,
+    ``HIT_FIELDS``: what each collision hit, see ``lstp_jax.env``) and, for the positions
+    ``record`` (indices into episodes), trajectories (T+1, A, 2) from the start pose."""
     n = len(episodes)
     a = scenes.start_pos.shape[1]
     b = max(1, min(batch, n))
@@ -127,6 +150,7 @@ def run_episodes(runner: _Runner, params: Any, scenes: Scene, keys: jax.Array, e
     arrived_all = np.zeros((n, a), bool)
     collided_all = np.zeros((n, a), bool)
     steps_all = np.zeros((n, a), np.int32)
+    hit_all = {k: np.array(v) for k, v in _no_hits((n, a)).items()}
     record = set(int(r) for r in record)
     trajs: dict[int, list] = {}
 
@@ -138,10 +162,13 @@ def run_episodes(runner: _Runner, params: Any, scenes: Scene, keys: jax.Array, e
             trajs[i] = [np.asarray(scenes.start_pos[i])[None]]
     arrived = jnp.zeros((b, a), bool)
     collided = jnp.zeros((b, a), bool)
+    hit = _no_hits((b, a))
+    no_hit = hit
     nxt = b
     params = jax.device_put(params) if params is not None else None
     while (slot_ep >= 0).any():
-        (state, obs, arrived, collided), pos, _ = runner.run_chunk(params, state, obs, slot_keys, arrived, collided)
+        (state, obs, arrived, collided, hit), pos, _ = runner.run_chunk(params, state, obs, slot_keys, arrived,
+                                                                        collided, hit)
         act = np.asarray(state.active)
         t = np.asarray(state.t)
         done = (slot_ep >= 0) & (~act.any(1) | (t >= t_max))
@@ -154,10 +181,13 @@ def run_episodes(runner: _Runner, params: Any, scenes: Scene, keys: jax.Array, e
         if not done.any():
             continue
         arr_np, col_np, steps_np = np.asarray(arrived), np.asarray(collided), np.asarray(state.ep_steps)
+        hit_np = {k: np.asarray(v) for k, v in hit.items()}
         refill = []
         for s in np.nonzero(done)[0]:
             e = slot_ep[s]
             arrived_all[e], collided_all[e], steps_all[e] = arr_np[s], col_np[s], steps_np[s]
+            for k in hit_all:
+                hit_all[k][e] = hit_np[k][s]
             if e in trajs:
                 tr = np.concatenate(trajs[e], 0)
                 trajs[e] = tr[: int(steps_np[s].max()) + 1]
@@ -182,7 +212,30 @@ def run_episodes(runner: _Runner, params: Any, scenes: Scene, keys: jax.Array, e
             slot_keys = jnp.where(m[:, None], new_keys, slot_keys)
             arrived = jnp.where(m[:, None], False, arrived)
             collided = jnp.where(m[:, None], False, collided)
-    return {"arrived": arrived_all, "collided": collided_all, "steps": steps_all, "trajectories": trajs}
+            hit = {k: jnp.where(m.reshape((-1,) + (1,) * (v.ndim - 1)), no_hit[k], v) for k, v in hit.items()}
+    return {"arrived": arrived_all, "collided": collided_all, "steps": steps_all, "hit": hit_all,
+            "trajectories": trajs}
+
+
+HIT_DECIMALS = {"speed": 3, "closing_speed": 3, "bearing_deg": 2}
+"""Decimals the records keep of a collision's speeds (m/s) and bearing (deg). The simulator's
+float32 values of these can differ in the last bits with the batch width (XLA vectorises
+arctan2, sin, cos and fused multiply-adds differently); at mm/s and 0.01 deg the records do not
+depend on the batching, as the outcomes and steps do not."""
+
+
+def hits_from_info(hit: dict) -> dict:
+    """``run_episodes``' ``hit`` arrays (n, A) as ``metrics.make_records``' ``hits``: kind names
+    (``lstp_jax.env.HIT_KINDS``), index, speed, closing speed, bearing in degrees (``HIT_DECIMALS``)."""
+    d = np.asarray(hit["hit_direction"], np.float64)
+    yaw = np.asarray(hit["hit_yaw"], np.float64)
+    bearing = np.degrees(np.angle(np.exp(1j * (np.arctan2(d[..., 1], d[..., 0]) - yaw))))
+    out = {"kind": np.asarray(HIT_KINDS, dtype=object)[np.asarray(hit["hit_kind"])],
+           "index": np.asarray(hit["hit_index"]), "speed": np.asarray(hit["hit_speed"], np.float64),
+           "closing_speed": np.asarray(hit["hit_closing_speed"], np.float64), "bearing_deg": bearing}
+    for k, nd in HIT_DECIMALS.items():
+        out[k] = np.round(out[k], nd) + 0.0  # + 0.0: no -0.0
+    return out
 
 
 # ------------------------------------------------------------------------------------------
@@ -233,9 +286,10 @@ def evaluate_policy(policy: Any, protocol: str | Protocol = "table1", episodes: 
         if bar is not None:
             bar.close()
     wall = time.time() - t0
-    records = metrics.make_records(ep_idx, res["arrived"], res["collided"], res["steps"])
-    summ = metrics.summarize(records)
     dt = cfg.robot.dt
+    records = metrics.make_records(ep_idx, res["arrived"], res["collided"], res["steps"],
+                                   hits=hits_from_info(res["hit"]), dt=dt)
+    summ = metrics.summarize(records)
     out: dict[str, Any] = {
         "policy": spec.label, "policy_type": spec.kind, "path": spec.path,
         "protocol": proto.name if scenario is None else f"scenario:{Path(scenario).name}",
@@ -248,6 +302,7 @@ def evaluate_policy(policy: Any, protocol: str | Protocol = "table1", episodes: 
         "max_steps": cfg.episode.max_steps, "max_seconds": cfg.episode.max_steps * dt,
         "noise": {"lidar_std": cfg.lidar.noise_std, "slip_std": cfg.dynamics.slip_std},
         "scene_redraws": int(attempts.sum()) if attempts is not None else 0,
+        "collision_kinds": metrics.collision_kinds(records),
         "wall_s": wall, "agent_steps": int(res["steps"].sum()),
         "env_config": cfg.to_dict(),
     }

@@ -12,7 +12,8 @@ SR + CR + TR = 100 % exactly (every trial has exactly one outcome). AS is the me
 steps of the successful trials (NaN when there are none). Rates carry 95 % Wilson score
 intervals (``wilson_interval``); AS carries the standard deviation of the successful steps.
 
-Records are plain dicts ``{"episode", "agent", "outcome", "steps"}`` so they go to JSON as they
+Records are plain dicts ``{"episode", "agent", "outcome", "steps"}`` (plus ``"hit"``, what a
+collision hit, when the simulator says; ``collision_kinds`` counts them) so they go to JSON as they
 are. ``PAPER_TABLE1`` / ``PAPER_TABLE2`` hold the paper's rows (SPEC §9) so a table can be
 printed beside them (``markdown_table(..., paper=PAPER_TABLE1)``).
 """
@@ -114,16 +115,65 @@ def outcomes_from_flags(arrived: Any, collided: Any) -> np.ndarray:
     return out
 
 
-def make_records(episodes: Sequence[int], arrived: Any, collided: Any, steps: Any) -> list[dict]:
-    """Per-trial records from (E, A) flag and step arrays of the episodes ``episodes`` (E,)."""
+HIT_KIND_NAMES = ("robot", "obstacle", "wall")
+"""What a collision can hit (``lstp_jax.env.HIT_KINDS`` without "none")."""
+
+
+def make_records(episodes: Sequence[int], arrived: Any, collided: Any, steps: Any,
+                 hits: Mapping[str, Any] | None = None, dt: float | None = None) -> list[dict]:
+    """Per-trial records from (E, A) flag and step arrays of the episodes ``episodes`` (E,).
+
+    With ``hits`` (a dict of (E, A) arrays: ``kind`` names, ``index`` and any other per-trial
+    numbers, e.g. ``speed``, ``closing_speed``, ``bearing_deg``) every record gets ``"hit"``:
+    for a collision ``{"kind", "index", ..., "step"}`` (plus ``"time_s"`` = step x ``dt`` when
+    ``dt`` is given), ``None`` otherwise. Without ``hits`` the records are as before."""
     arrived, collided, steps = (np.asarray(x) for x in (arrived, collided, steps))
     out = outcomes_from_flags(arrived, collided)
+    hits = None if hits is None else {k: np.asarray(v) for k, v in hits.items()}
     recs = []
     for i, ep in enumerate(episodes):
         for a in range(arrived.shape[1]):
-            recs.append({"episode": int(ep), "agent": int(a), "outcome": str(out[i, a]),
-                         "steps": int(steps[i, a])})
+            rec = {"episode": int(ep), "agent": int(a), "outcome": str(out[i, a]), "steps": int(steps[i, a])}
+            if hits is not None:
+                rec["hit"] = _hit_record(hits, i, a, rec["steps"], dt) if rec["outcome"] == COLLISION else None
+            recs.append(rec)
     return recs
+
+
+def _hit_record(hits: Mapping[str, np.ndarray], i: int, a: int, step: int, dt: float | None) -> dict:
+    h: dict[str, Any] = {}
+    for k, v in hits.items():
+        x = v[i, a]
+        if isinstance(x, (str, np.str_)) or v.dtype == object:
+            h[k] = str(x)
+        elif np.issubdtype(v.dtype, np.integer):
+            h[k] = int(x)
+        elif np.issubdtype(v.dtype, np.bool_):
+            h[k] = bool(x)
+        else:
+            h[k] = float(x)
+    h["step"] = int(step)
+    if dt is not None:
+        h["time_s"] = float(step * dt)
+    return h
+
+
+def collision_kinds(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
+    """Collisions per kind of what was hit: ``{"robot", "obstacle", "wall", "unknown"}`` counts
+    (``unknown``: a collision record without ``hit``) and ``"speed"``: the mean relative speed
+    (m/s) per kind (NaN when none)."""
+    counts = {k: 0 for k in HIT_KIND_NAMES + ("unknown",)}
+    speeds: dict[str, list[float]] = {k: [] for k in counts}
+    for r in records:
+        if r["outcome"] != COLLISION:
+            continue
+        h = r.get("hit")
+        k = h.get("kind") if h else None
+        k = k if k in counts and k != "unknown" else "unknown"
+        counts[k] += 1
+        if h and h.get("speed") is not None:
+            speeds[k].append(float(h["speed"]))
+    return {**counts, "speed": {k: float(np.mean(v)) if v else math.nan for k, v in speeds.items()}}
 
 
 # ------------------------------------------------------------------------------------------

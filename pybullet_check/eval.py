@@ -25,9 +25,20 @@ PyBullet side is
   of the true poses against the footprints and every other robot) below
   ``reward.collision_distance`` (0.01 m) OR a PyBullet contact point with an obstacle or a robot;
   success = within ``reward.arrival_radius`` of the goal and not collided; trap = still running
-  at T_max. A finished agent freezes (``BulletWorld.freeze``: wheel targets 0 + a fixed
+  at T_max (``criterion`` / ``scan_delay`` / ``world_kwargs`` of ``run_bullet_episode`` switch
+  one thing at a time for experiments, see ``benchmarks/fidelity_gap.py``). A finished agent
+  freezes (``BulletWorld.freeze``: wheel targets 0 + a fixed
   constraint) and stays in the scene as a static disk; its frames stop updating, its velocity
   feature is 0 -- as ``NavEnv`` in evaluation mode.
+
+What each collision hit, in both simulators: the surrogate's step info (``lstp_jax.env.contact_info``:
+the nearest robot disk or footprint at the collision, the relative velocity and the contact
+bearing) and, in PyBullet, the same geometry on the true poses when the clearance fired, else the
+deepest contact point (``classify_bullet_hits``). The records carry it (``surrogate_hit`` /
+``pybullet_hit``: kind robot / obstacle / wall, index of the other robot or the obstacle's slot,
+speed and closing speed in m/s, bearing in degrees, step, time); the command prints a table of
+the collision kinds per simulator and the paired table of outcomes with collisions named by
+what they hit.
 
 ``--surrogate-dynamics calibrated`` runs the surrogate side with ``pybullet_check/calibrated.json``
 (``calibrated_config`` of the checkpoint's config) instead of the checkpoint's own dynamics.
@@ -60,11 +71,12 @@ from lstp_jax.cli import bad_counts, cli_fail, code_version, write_json
 from lstp_jax.config import Config, preset
 from lstp_jax.dynamics import command_from_action
 from lstp_jax.evaluate import evaluate_policy
+from lstp_jax.env import HIT_KINDS, contact_info
 from lstp_jax.geometry import clearance
 from lstp_jax.metrics import OUTCOMES, fmt_number, outcomes_from_flags
 from lstp_jax.policies import PolicySpec, resolve_policy
 from lstp_jax.protocols import EVAL_SEED_BASE, PROTOCOLS, episode_keys, eval_config, get_protocol, sample_scenes
-from lstp_jax.types import Scene
+from lstp_jax.types import WALL_SHAPE_ID, Scene
 
 from .robot import RobotParams
 
@@ -146,14 +158,96 @@ def _clearance(pos, obstacles, radius):
     return jnp.minimum(c_obs, c_rob)
 
 
+@partial(jax.jit, static_argnums=4)
+def _contact_info(pos, yaw, vxy, obstacles, radius):
+    return contact_info(pos, yaw, vxy, obstacles, radius)
+
+
+CRITERIA = ("both", "clearance", "contact")
+"""PyBullet collision criteria: clearance < ``reward.collision_distance`` OR a contact point
+(``both``, the default), only the clearance (the surrogate's criterion), only contact points."""
+
+HIT_NUMBERS = ("speed", "closing_speed", "bearing_deg", "gap", "depth")
+
+
+def _no_bullet_hits(a: int) -> dict:
+    h = {"kind": np.full(a, "none", dtype=object), "index": np.full(a, -1, np.int64),
+         "via": np.full(a, "", dtype=object)}
+    h.update({k: np.zeros(a) for k in HIT_NUMBERS})
+    return h
+
+
+def classify_bullet_hits(hit: np.ndarray, clr: np.ndarray, contacts: list, pos: np.ndarray, yaw: np.ndarray,
+                         vxy: np.ndarray, scene: Scene, radius: float, collision_distance: float) -> dict:
+    """What each robot of ``hit`` (A,) hit, as ``NavEnv``'s step info says it (``lstp_jax.env.contact_info``).
+
+    Where the clearance ``clr`` is below ``collision_distance`` the geometric answer on the
+    true poses is used (the nearest footprint or robot disk, as the surrogate), otherwise the
+    deepest PyBullet contact point of ``contacts`` (``BulletWorld.contacts``). ``vxy`` (A, 2):
+    the world-frame velocities at the start of the step (the approach velocities; 0 for frozen
+    robots). Returns (A,) arrays: ``kind`` ("none", "robot", "obstacle", "wall"), ``index`` (the
+    other robot, or the obstacle's slot in ``scene.obstacles``), ``speed``, ``closing_speed``
+    (m/s), ``bearing_deg`` (in the robot's frame, 0 ahead, > 0 left), ``gap`` (m, the
+    clearance), ``depth`` (m, the contact's penetration, 0 without one) and ``via``
+    ("clearance", "contact" or "both": what detected it)."""
+    a = len(hit)
+    out = _no_bullet_hits(a)
+    if not np.any(hit):
+        return out
+    f32 = lambda x: jnp.asarray(np.asarray(x, np.float32))
+    geo = {k: np.asarray(v) for k, v in _contact_info(f32(pos), f32(yaw), f32(vxy), scene.obstacles, radius).items()}
+    slots = np.nonzero(np.asarray(scene.obstacles.valid))[0]
+    shapes = np.asarray(scene.obstacles.shape)
+    for i in np.nonzero(hit)[0]:
+        cp = contacts[i]
+        by_clr = clr[i] < collision_distance
+        out["via"][i] = "both" if by_clr and cp is not None else ("clearance" if by_clr else "contact")
+        out["gap"][i] = float(clr[i])
+        out["depth"][i] = cp["depth"] if cp is not None else 0.0
+        if by_clr or cp is None:
+            out["kind"][i] = HIT_KINDS[int(geo["kind"][i])]
+            out["index"][i] = int(geo["index"][i])
+            out["speed"][i] = float(geo["speed"][i])
+            out["closing_speed"][i] = float(geo["closing_speed"][i])
+            out["bearing_deg"][i] = math.degrees(float(geo["bearing"][i]))
+            continue
+        if cp["kind"] == "robot":
+            j = cp["index"]
+            out["kind"][i], out["index"][i] = "robot", j
+            rel = vxy[i] - vxy[j]
+        else:
+            slot = int(slots[cp["index"]]) if 0 <= cp["index"] < len(slots) else -1
+            out["kind"][i] = "wall" if slot >= 0 and shapes[slot] == WALL_SHAPE_ID else "obstacle"
+            out["index"][i] = slot
+            rel = np.asarray(vxy[i], np.float64)
+        d = np.asarray(cp["point"]) - pos[i]
+        dn = max(float(np.linalg.norm(d)), 1e-9)
+        out["speed"][i] = float(np.linalg.norm(rel))
+        out["closing_speed"][i] = float(rel @ d / dn)
+        b = math.atan2(d[1], d[0]) - yaw[i]
+        out["bearing_deg"][i] = math.degrees(math.atan2(math.sin(b), math.cos(b)))
+    return out
+
+
 def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.random.Generator,
                        params: RobotParams = RobotParams(), max_steps: int | None = None,
-                       record: bool = False, step_callback: Callable[[int], None] | None = None) -> dict:
+                       record: bool = False, step_callback: Callable[[int], None] | None = None,
+                       criterion: str = "both", scan_delay: int = 0, world_kwargs: dict | None = None) -> dict:
     """Run one evaluation episode in PyBullet; returns per-agent ``arrived``, ``collided``,
-    ``steps`` (A,) and, with ``record``, the trajectory ``path`` (T+1, A, 2)."""
+    ``steps`` (A,), ``hit`` (``classify_bullet_hits``' arrays: what each collision hit, when,
+    how fast) and, with ``record``, the trajectory ``path`` (T+1, A, 2).
+
+    One-change switches (the defaults are the harness as documented): ``criterion`` (``CRITERIA``),
+    ``scan_delay`` (0: the frame pushed at a step is the scan at its end, as the surrogate; 1:
+    the scan taken one control step earlier, a one-step LiDAR latency) and ``world_kwargs``
+    (``BulletWorld``'s ``physics_hz``, ``solver_iterations``, ``settle_steps``)."""
+    if criterion not in CRITERIA:
+        raise ValueError(f"criterion {criterion!r} is invalid; allowed: {', '.join(CRITERIA)}")
+    if scan_delay not in (0, 1):
+        raise ValueError(f"scan_delay {scan_delay!r} is invalid; allowed: 0, 1")
     t_max = cfg.episode.max_steps if max_steps is None else int(max_steps)
     rb, rw, lid = cfg.robot, cfg.reward, cfg.lidar
-    world = BulletWorld(scene, cfg, params)
+    world = BulletWorld(scene, cfg, params, **(world_kwargs or {}))
     try:
         a = world.num_agents
         obstacles = scene.obstacles
@@ -169,8 +263,10 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
         arrived = np.zeros(a, bool)
         collided = np.zeros(a, bool)
         steps = np.zeros(a, np.int32)
+        hits = _no_bullet_hits(a)
         path = [pos.copy()] if record else None
         noisy = lid.noise_std > 0 or lid.dropout > 0
+        z_prev = z
         for t in range(t_max):
             cmd = np.asarray(actor(f32(frames), f32(vel), f32(pos), f32(yaw), f32(vxy), goal32, active, obstacles),
                              np.float64)
@@ -179,15 +275,24 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
             pos, yaw = world.poses()
             vxy_new, vel_new = world.velocities(yaw)
             clr = np.asarray(_clearance(f32(pos), obstacles, rb.radius))
-            contact = world.in_contact()
-            hit = active & ((clr < rw.collision_distance) | contact)
+            cps = world.contacts()
+            contact = np.array([c is not None for c in cps], bool)
+            by_clr = clr < rw.collision_distance
+            hit = active & ({"both": by_clr | contact, "clearance": by_clr, "contact": contact}[criterion])
+            if hit.any():
+                h = classify_bullet_hits(hit, clr, cps, pos, yaw, vxy, scene, rb.radius,
+                                         rw.collision_distance if criterion != "contact" else -math.inf)
+                for k in hits:
+                    hits[k] = np.where(hit, h[k], hits[k])
             dist = np.linalg.norm(goal - pos, axis=-1)
             arr = active & (dist < rw.arrival_radius) & ~hit
             steps = steps + active.astype(np.int32)
             collided |= hit
             arrived |= arr
             z = world.scan(rng if noisy else None, pos, yaw)
-            frames = np.where(active[:, None, None], np.concatenate([frames[:, 1:], z[:, None]], 1), frames)
+            z_push = z if scan_delay == 0 else z_prev
+            z_prev = z
+            frames = np.where(active[:, None, None], np.concatenate([frames[:, 1:], z_push[:, None]], 1), frames)
             vel = np.where(active[:, None], vel_new, 0.0)
             vxy = np.where(active[:, None], vxy_new, 0.0)
             done_now = hit | arr
@@ -200,7 +305,7 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
                 step_callback(t)
             if not active.any():
                 break
-        out = {"arrived": arrived, "collided": collided, "steps": steps}
+        out = {"arrived": arrived, "collided": collided, "steps": steps, "hit": hits}
         if record:
             out["path"] = np.stack(path)
         return out
@@ -213,19 +318,35 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
 # ------------------------------------------------------------------------------------------
 def surrogate_results(policy: PolicySpec, protocol: str, episodes: int, seed: int, scenario: str | None,
                       max_steps: int | None, progress: bool) -> dict:
-    """Per-trial (E, A) arrays of the surrogate on the same scenes (``evaluate_policy``)."""
+    """Per-trial (E, A) arrays of the surrogate on the same scenes (``evaluate_policy``), with
+    ``hit``: what each collision hit (the records' ``hit``, as (E, A) arrays of ``HIT_FIELDS``)."""
     r = evaluate_policy(policy, protocol, episodes, seed, max_steps=max_steps, scenario=scenario,
                         progress=progress, with_records=True)
     a = r["agents"]
     arrived = np.zeros((episodes, a), bool)
     collided = np.zeros((episodes, a), bool)
     steps = np.zeros((episodes, a), np.int32)
+    hit = empty_hits((episodes, a))
     for rec in r["records"]:
         e, i = rec["episode"], rec["agent"]
         arrived[e, i] = rec["outcome"] == "success"
         collided[e, i] = rec["outcome"] == "collision"
         steps[e, i] = rec["steps"]
-    return {"arrived": arrived, "collided": collided, "steps": steps, "via": "lstp_jax.evaluate.evaluate_policy"}
+        for k, v in (rec.get("hit") or {}).items():
+            if k in hit:
+                hit[k][e, i] = v
+    return {"arrived": arrived, "collided": collided, "steps": steps, "hit": hit, "dt": r["dt"],
+            "via": "lstp_jax.evaluate.evaluate_policy"}
+
+
+HIT_FIELDS = ("kind", "index", "speed", "closing_speed", "bearing_deg")
+"""The per-collision fields both simulators report (PyBullet adds ``gap``, ``depth``, ``via``)."""
+
+
+def empty_hits(shape: tuple[int, ...]) -> dict:
+    """(E, A) arrays of ``HIT_FIELDS`` for trials without a collision."""
+    return {"kind": np.full(shape, "none", dtype=object), "index": np.full(shape, -1, np.int64),
+            **{k: np.zeros(shape) for k in HIT_FIELDS[2:]}}
 
 
 # ------------------------------------------------------------------------------------------
@@ -237,8 +358,30 @@ def summarize(res: dict) -> dict:
     return metrics.summarize(metrics.make_records(range(n), res["arrived"], res["collided"], res["steps"]))
 
 
+def records_with_hits(res: dict) -> list[dict]:
+    """``metrics.make_records`` of one simulator's (E, A) arrays with their ``hit`` (when there)."""
+    n = len(np.asarray(res["arrived"]))
+    return metrics.make_records(range(n), res["arrived"], res["collided"], res["steps"], hits=res.get("hit"),
+                                dt=res.get("dt"))
+
+
+PAIRED_CLASSES = ("success", "robot", "obstacle", "wall", "trap")
+"""Rows / columns of the paired collision-kind table: a collision is named by what it hit."""
+
+
+def _classes(res: dict) -> np.ndarray:
+    out = outcomes_from_flags(res["arrived"], res["collided"]).astype(object)
+    kinds = res.get("hit", {}).get("kind")
+    if kinds is not None:
+        col = out == "collision"
+        out[col] = np.where(np.isin(np.asarray(kinds, object)[col], PAIRED_CLASSES), np.asarray(kinds, object)[col],
+                            "collision")
+    return out.ravel()
+
+
 def compare(sur: dict, bul: dict) -> dict:
-    """Gaps (PyBullet - surrogate), paired agreement and the outcome confusion matrix."""
+    """Gaps (PyBullet - surrogate), paired agreement, the outcome confusion matrix and, where the
+    results carry ``hit``, the collision kinds per simulator and their paired table."""
     ss, sb = summarize(sur), summarize(bul)
     gap = {k: sb[k] - ss[k] for k in ("SR", "CR", "TR", "AS")}
     o_s = outcomes_from_flags(sur["arrived"], sur["collided"]).ravel()
@@ -247,9 +390,38 @@ def compare(sur: dict, bul: dict) -> dict:
     both = (o_s == "success") & (o_b == "success")
     st_s = np.asarray(sur["steps"]).ravel()[both]
     st_b = np.asarray(bul["steps"]).ravel()[both]
-    return {"surrogate": ss, "pybullet": sb, "gap": gap, "agreement": float((o_s == o_b).mean()),
-            "confusion_surrogate_rows_pybullet_cols": conf,
-            "paired_success_steps_gap": float((st_b - st_s).mean()) if both.any() else math.nan}
+    out = {"surrogate": ss, "pybullet": sb, "gap": gap, "agreement": float((o_s == o_b).mean()),
+           "confusion_surrogate_rows_pybullet_cols": conf,
+           "paired_success_steps_gap": float((st_b - st_s).mean()) if both.any() else math.nan}
+    if "hit" in sur and "hit" in bul:
+        out["collision_kinds"] = {"surrogate": metrics.collision_kinds(records_with_hits(sur)),
+                                  "pybullet": metrics.collision_kinds(records_with_hits(bul))}
+        c_s, c_b = _classes(sur), _classes(bul)
+        out["kinds_surrogate_rows_pybullet_cols"] = {
+            a: {b: int(((c_s == a) & (c_b == b)).sum()) for b in PAIRED_CLASSES} for a in PAIRED_CLASSES}
+    return out
+
+
+def kinds_markdown(cmp: dict) -> str:
+    """The collision-kinds table (counts and mean relative speed per simulator) and the paired
+    table of outcomes with collisions named by what they hit; '' without ``collision_kinds``."""
+    ck = cmp.get("collision_kinds")
+    if not ck:
+        return ""
+    ks, kb = ck["surrogate"], ck["pybullet"]
+    sp = lambda d, k: fmt_number(d["speed"].get(k))
+    lines = ["| collision kind | surrogate | PyBullet | mean relative speed, surrogate / PyBullet (m/s) |",
+             "|---|---|---|---|"]
+    names = list(metrics.HIT_KIND_NAMES) + (["unknown"] if ks["unknown"] or kb["unknown"] else [])
+    for k in names:
+        lines.append(f"| robot-{k} | {ks[k]} | {kb[k]} | {sp(ks, k)} / {sp(kb, k)} |")
+    lines.append(f"| all | {sum(ks[k] for k in names)} | {sum(kb[k] for k in names)} | |")
+    pk = cmp["kinds_surrogate_rows_pybullet_cols"]
+    lines += ["", "| surrogate \\ PyBullet | " + " | ".join(PAIRED_CLASSES) + " |",
+              "|---" * (len(PAIRED_CLASSES) + 1) + "|"]
+    for a in PAIRED_CLASSES:
+        lines.append(f"| {a} | " + " | ".join(str(pk[a][b]) for b in PAIRED_CLASSES) + " |")
+    return "\n".join(lines)
 
 
 def markdown(cmp: dict, title: str) -> str:
@@ -283,8 +455,9 @@ def with_calibrated_dynamics(policy: PolicySpec, protocol: str) -> PolicySpec:
 def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = None, seed: int = 0,
              scenario: str | None = None, max_steps: int | None = None, progress: bool = True,
              robot: RobotParams = RobotParams(), policy: PolicySpec | None = None,
-             surrogate_dynamics: str = "default") -> dict:
+             surrogate_dynamics: str = "default", bullet_options: dict | None = None) -> dict:
     """Both simulators on the same scenes; returns the comparison dict (see ``compare``).
+    ``bullet_options``: keyword arguments of ``run_bullet_episode`` (its one-change switches).
     ``surrogate_dynamics="calibrated"`` runs the surrogate with the PyBullet-calibrated dynamics
     (``calibrated_config``); the PyBullet side is the same either way (the calibration only
     touches the surrogate's actuator / slip fields)."""
@@ -314,18 +487,22 @@ def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = 
         bar = tqdm(total=episodes * a, unit="trial", desc=f"PyBullet {policy.label}", dynamic_ncols=True)
     t1 = time.time()
     bul = {"arrived": np.zeros((episodes, a), bool), "collided": np.zeros((episodes, a), bool),
-           "steps": np.zeros((episodes, a), np.int32)}
+           "steps": np.zeros((episodes, a), np.int32), "dt": cfg.robot.dt,
+           "hit": {**empty_hits((episodes, a)), "gap": np.zeros((episodes, a)), "depth": np.zeros((episodes, a)),
+                   "via": np.full((episodes, a), "", dtype=object)}}
     bullet_steps = 0
     try:
         for e, sc in enumerate(scenes):
             rng = np.random.default_rng([EVAL_SEED_BASE + seed, e])
-            r = run_bullet_episode(sc, cfg, actor, rng, robot)
+            r = run_bullet_episode(sc, cfg, actor, rng, robot, **(bullet_options or {}))
             for k in ("arrived", "collided", "steps"):
                 bul[k][e] = r[k]
+            for k in bul["hit"]:
+                bul["hit"][k][e] = r["hit"][k]
             bullet_steps += int(r["steps"].max())
             if bar is not None:
                 bar.update(a)
-                s = summarize({k: bul[k][: e + 1] for k in bul})
+                s = summarize({k: bul[k][: e + 1] for k in ("arrived", "collided", "steps")})
                 bar.set_postfix(SR=f"{s['SR']:.1f}", CR=f"{s['CR']:.1f}", refresh=False)
     finally:
         if bar is not None:
@@ -340,12 +517,12 @@ def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = 
         "surrogate_via": sur["via"], "wall_s": {"surrogate": t_sur, "pybullet": t_bul},
         "pybullet_control_steps": bullet_steps, "robot": robot.to_dict(),
         "code_version": code_version(("lstp_jax", "pybullet_check"), per_file=True),
+        "bullet_options": dict(bullet_options or {}),
         "records": [{"episode": e, "agent": i,
-                     "surrogate": str(outcomes_from_flags(sur["arrived"], sur["collided"])[e, i]),
-                     "surrogate_steps": int(sur["steps"][e, i]),
-                     "pybullet": str(outcomes_from_flags(bul["arrived"], bul["collided"])[e, i]),
-                     "pybullet_steps": int(bul["steps"][e, i])}
-                    for e in range(episodes) for i in range(a)],
+                     "surrogate": rs["outcome"], "surrogate_steps": rs["steps"], "surrogate_hit": rs["hit"],
+                     "pybullet": rb["outcome"], "pybullet_steps": rb["steps"], "pybullet_hit": rb["hit"]}
+                    for rs, rb in zip(records_with_hits(sur), records_with_hits(bul))
+                    for e, i in [(rs["episode"], rs["agent"])]],
     })
     return cmp
 
@@ -400,6 +577,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return fail(str(e))
     where = f"scenario {Path(args.scenario).name}" if args.scenario else f"{args.protocol} scenes (seed {args.seed})"
     print(markdown(cmp, f"{cmp['policy']}: PyBullet vs surrogate, {where}"))
+    print("\nWhat the collisions hit (per simulator; paired: each trial's outcome, a collision named by what it hit):\n")
+    print(kinds_markdown(cmp))
     print(f"\nsurrogate via {cmp['surrogate_via']}; wall time surrogate {cmp['wall_s']['surrogate']:.1f} s, "
           f"PyBullet {cmp['wall_s']['pybullet']:.1f} s")
     if args.json:

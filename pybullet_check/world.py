@@ -283,6 +283,33 @@ class BulletWorld:
                     break
         return out
 
+    def contacts(self) -> list[dict | None]:
+        """Per robot, its deepest contact (penetration < 0) with an obstacle or another robot (the
+        contacts ``in_contact`` tests), or None: ``{"kind": "robot" | "obstacle", "index"`` (the
+        other robot's index, or the obstacle's position in ``obstacle_ids``, i.e. among the
+        scene's valid footprints), ``"depth"`` (m, > 0), ``"point"`` (x, y of the contact on
+        this robot), ``"normal"`` (x, y, unit, from the other body towards this robot)``}``."""
+        robot_of = {b: i for i, b in enumerate(self.robot_ids)}
+        obstacle_of = {b: k for k, b in enumerate(self.obstacle_ids)}
+        out: list[dict | None] = []
+        for b in self.robot_ids:
+            best = None
+            for cp in pb.getContactPoints(bodyA=b, physicsClientId=self.cid):
+                other = cp[2]
+                if other == self.ground or other == b or cp[8] >= 0.0:
+                    continue
+                if best is None or cp[8] < best[8]:
+                    best = cp
+            if best is None:
+                out.append(None)
+                continue
+            other = best[2]
+            kind, idx = ("robot", robot_of[other]) if other in robot_of else ("obstacle", obstacle_of.get(other, -1))
+            out.append({"kind": kind, "index": int(idx), "depth": float(-best[8]),
+                        "point": (float(best[5][0]), float(best[5][1])),
+                        "normal": (float(best[7][0]), float(best[7][1]))})
+        return out
+
     def scan(self, rng: np.random.Generator | None = None, pos=None, yaw=None) -> np.ndarray:
         """LiDAR scans (A, B) of every robot (one rayTestBatch); noisy when ``rng`` is given."""
         if pos is None or yaw is None:

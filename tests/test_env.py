@@ -328,3 +328,96 @@ def test_debug_step_names_the_first_non_finite_field(multi):
     assert "non-finite state.vel" in err.get()
     with pytest.raises(Exception, match="non-finite action"):
         dstep(jax.random.PRNGKey(1), state, jnp.full((10, 2), jnp.nan))[0].throw()
+
+
+# ------------------------------------------------------------------------------------------
+# what a collision hit (info["hit_*"])
+# ------------------------------------------------------------------------------------------
+def _drive_until_collision(cfg, scene, cmd, steps=300):
+    """Constant physical commands (A, 2) in evaluation mode until every agent that will collide
+    has; returns {agent: (step, info fields at its collision)}."""
+    env = NavEnv(cfg, scene)
+    step = jax.jit(env.step_command)
+    state, _ = env.reset_to(jax.random.PRNGKey(0), scene)
+    hits = {}
+    for t in range(steps):
+        state, _, _, _, info = step(jax.random.PRNGKey(t), state, jnp.asarray(cmd, jnp.float32))
+        for i in np.nonzero(np.asarray(info["collided"]))[0]:
+            hits[int(i)] = (t + 1, {k: np.asarray(v[i]) for k, v in info.items() if k.startswith("hit_")})
+        no = ~np.asarray(info["collided"])
+        assert (np.asarray(info["hit_kind"])[no] == 0).all() and (np.asarray(info["hit_index"])[no] == -1).all()
+        if not bool(state.active.any()):
+            break
+    return hits
+
+
+def test_hit_head_on_robots_report_each_other():
+    """Two robots driven head-on at 0.5 m/s each: robot-robot, each other's index, relative speed
+    (and closing speed) = the sum of their speeds, the contact dead ahead, the same step."""
+    from lstp_jax.env import HIT_ROBOT
+    cfg = preset("single-5").without_noise().override(world={"num_agents": 2}).eval_mode()
+    scene = scene_from_dict({"arena": [8, 8], "obstacles": [],
+                             "agents": [{"x": -1.0, "y": 0.5, "yaw": 0.0, "goal": [3.0, 0.5]},
+                                        {"x": 1.0, "y": 0.5, "yaw": np.pi, "goal": [-3.0, 0.5]}]}, cfg)
+    hits = _drive_until_collision(cfg, scene, [[0.5, 0.0], [0.5, 0.0]])
+    assert set(hits) == {0, 1} and hits[0][0] == hits[1][0]
+    for i, j in ((0, 1), (1, 0)):
+        _, h = hits[i]
+        assert int(h["hit_kind"]) == HIT_ROBOT and int(h["hit_index"]) == j
+        assert float(h["hit_speed"]) == pytest.approx(1.0, abs=1e-4)
+        assert float(h["hit_closing_speed"]) == pytest.approx(1.0, abs=1e-4)
+        assert abs(float(h["hit_bearing"])) < 1e-3
+
+
+def test_hit_from_the_side_and_on_an_obstacle():
+    """A robot driven into the side of a standing one: bearing +90 deg for the one hit (left),
+    0 for the driver, relative speed = the driver's; a robot driven into the second of three
+    obstacles reports that obstacle's slot, its own speed, bearing 0; a wall is a wall."""
+    from lstp_jax.env import HIT_OBSTACLE, HIT_ROBOT, HIT_WALL
+    cfg = preset("single-5").without_noise().override(world={"num_agents": 3}).eval_mode()
+    obstacles = [{"shape": "sphere", "x": -3.0, "y": -3.0}, {"shape": "cylinder", "x": 2.0, "y": -2.0},
+                 {"shape": "cube", "x": 3.0, "y": 3.0}]
+    agents = [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [-2.0, 1.5]},  # stands still
+              {"x": 0.0, "y": 1.5, "yaw": -np.pi / 2, "goal": [0.0, -3.0]},  # drives into agent 0's left side
+              {"x": 0.0, "y": -2.0, "yaw": 0.0, "goal": [3.5, -3.5]}]  # drives into the cylinder (slot 1)
+    scene = scene_from_dict({"arena": [8, 8], "obstacles": obstacles, "agents": agents}, cfg)
+    hits = _drive_until_collision(cfg, scene, [[0.0, 0.0], [0.6, 0.0], [0.8, 0.0]])
+    assert set(hits) == {0, 1, 2}
+    h0, h1, h2 = hits[0][1], hits[1][1], hits[2][1]
+    assert int(h0["hit_kind"]) == int(h1["hit_kind"]) == HIT_ROBOT
+    assert int(h0["hit_index"]) == 1 and int(h1["hit_index"]) == 0
+    assert float(h0["hit_bearing"]) == pytest.approx(np.pi / 2, abs=1e-3)
+    assert abs(float(h1["hit_bearing"])) < 1e-3
+    assert float(h0["hit_speed"]) == pytest.approx(0.6, abs=1e-4) == float(h1["hit_speed"])
+    assert int(h2["hit_kind"]) == HIT_OBSTACLE and int(h2["hit_index"]) == 1
+    assert float(h2["hit_speed"]) == pytest.approx(0.8, abs=1e-4) and abs(float(h2["hit_bearing"])) < 1e-3
+    # a boundary wall (the arena's walls follow the footprints: slots 3..6)
+    wcfg = preset("single-5").without_noise().override(world={"num_agents": 1, "walls": True}).eval_mode()
+    wscene = scene_from_dict({"arena": [8, 8], "obstacles": obstacles,
+                              "agents": [{"x": 2.0, "y": 1.0, "yaw": 0.0, "goal": [-2.0, 1.0]}]}, wcfg)
+    (step_w, hw), = _drive_until_collision(wcfg, wscene, [[1.0, 0.0]]).values()
+    assert int(hw["hit_kind"]) == HIT_WALL and int(hw["hit_index"]) >= 3
+    assert int(np.asarray(wscene.obstacles.shape)[int(hw["hit_index"])]) == 4
+
+
+def test_hit_fields_do_not_change_the_step():
+    """The hit fields are outputs only: a jitted step that returns them and one that drops them
+    give bit-identical states, observations and dones on random driving with collisions
+    (multi-10, eval mode). The reward is only close: XLA fuses it differently when outputs are
+    dropped (1e-6 apart; the code before the hit fields did the same)."""
+    cfg = preset("multi-10").override(episode={"max_steps": 200}).eval_mode()
+    env = NavEnv(cfg)
+    full = jax.jit(env.step)
+    bare = jax.jit(lambda k, s, a: env.step(k, s, a)[:4])
+    s1, _ = env.reset(jax.random.PRNGKey(5))
+    s2 = s1
+    any_hit = False
+    for t in range(60):
+        a = jax.random.uniform(jax.random.PRNGKey(100 + t), (cfg.world.num_agents, 2), minval=-1.0, maxval=1.0)
+        s1, o1, r1, d1, info = full(jax.random.PRNGKey(t), s1, a)
+        s2, o2, r2, d2 = bare(jax.random.PRNGKey(t), s2, a)
+        any_hit |= bool(info["collided"].any())
+        for x, y in zip(jax.tree.leaves((s1, o1, d1)), jax.tree.leaves((s2, o2, d2))):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        np.testing.assert_allclose(np.asarray(r1), np.asarray(r2), atol=1e-5)
+    assert any_hit

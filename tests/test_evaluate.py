@@ -127,3 +127,73 @@ def test_results_do_not_depend_on_the_batch_size(run_dir):
     four = ev.evaluate_policy(str(run_dir), "table1", batch_agents=4, **kw)
     assert one["records"] == four["records"]
     assert len({r["steps"] for r in one["records"]}) > 1  # episodes end at different times: refills differ
+
+
+# ------------------------------------------------------------------------------------------
+# what the collisions hit
+# ------------------------------------------------------------------------------------------
+def test_records_say_what_a_collision_hit():
+    """Constant commands through the evaluation loop: two robots head-on at 0.5 m/s each, a third
+    into the cylinder of slot 1; the records carry kind, index, speeds, bearing, step and time,
+    ``collision_kinds`` counts them, and the slot refill resets the latched hits."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from lstp_jax import metrics
+    from lstp_jax.scenario import scene_from_dict
+
+    cfg = preset("single-5").without_noise().override(world={"num_agents": 3}, episode={"max_steps": 200}).eval_mode()
+    obstacles = [{"shape": "sphere", "x": -3.0, "y": -3.0}, {"shape": "cylinder", "x": 2.0, "y": -2.0}]
+    scene = scene_from_dict({"arena": [8, 8], "obstacles": obstacles,
+                             "agents": [{"x": -1.0, "y": 1.0, "yaw": 0.0, "goal": [3.0, 1.0]},
+                                        {"x": 1.0, "y": 1.0, "yaw": np.pi, "goal": [-3.0, 1.0]},
+                                        {"x": 0.0, "y": -2.0, "yaw": 0.0, "goal": [3.5, -3.5]}]}, cfg)
+    cmd = jnp.asarray([[0.5, 0.0], [0.5, 0.0], [0.8, 0.0]], jnp.float32)
+    runner = ev._Runner(cfg, lambda params, key, state, obs: jnp.broadcast_to(cmd, state.pos.shape), chunk=50)
+    scenes = ev._broadcast_scene(scene, 3)
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    res = ev.run_episodes(runner, None, scenes, keys, [0, 1, 2], batch=2)  # episode 2 refills a slot
+    recs = metrics.make_records([0, 1, 2], res["arrived"], res["collided"], res["steps"],
+                                hits=ev.hits_from_info(res["hit"]), dt=cfg.robot.dt)
+    assert all(r["outcome"] == "collision" for r in recs)
+    for e in range(3):
+        r0, r1, r2 = recs[3 * e: 3 * e + 3]
+        assert (r0["hit"]["kind"], r0["hit"]["index"], r1["hit"]["kind"], r1["hit"]["index"]) == ("robot", 1, "robot", 0)
+        assert r0["hit"]["speed"] == pytest.approx(1.0, abs=1e-4) == r1["hit"]["closing_speed"]
+        assert abs(r0["hit"]["bearing_deg"]) < 0.1 and r0["hit"]["step"] == r0["steps"] == r1["steps"]
+        assert r0["hit"]["time_s"] == pytest.approx(r0["steps"] * cfg.robot.dt)
+        assert (r2["hit"]["kind"], r2["hit"]["index"]) == ("obstacle", 1)
+        assert r2["hit"]["speed"] == pytest.approx(0.8, abs=1e-4)
+    assert recs[:3] == [dict(r, episode=0) for r in recs[6:]]  # the refilled slot: the same trial again
+    kinds = metrics.collision_kinds(recs)
+    assert (kinds["robot"], kinds["obstacle"], kinds["wall"], kinds["unknown"]) == (6, 3, 0, 0)
+    assert kinds["speed"]["robot"] == pytest.approx(1.0, abs=1e-4)
+    json.dumps(metrics.strict_json(recs))  # JSON-ready
+
+
+# outcomes and steps of episodes 0-1 of table2-orig (seed 0) with the shipped checkpoints/lstp,
+# measured with the code before the collision records were added (commit 847135b)
+_SHIPPED_TABLE2_ORIG = [
+    [("c", 311), ("c", 277), ("s", 566), ("c", 280), ("c", 311), ("s", 573), ("s", 662), ("s", 561), ("c", 280), ("c", 277)],
+    [("c", 246), ("s", 623), ("s", 557), ("c", 247), ("s", 585), ("c", 247), ("s", 621), ("s", 560), ("s", 625), ("c", 246)],
+]
+
+
+def test_shipped_outcomes_unchanged_and_hits_paired():
+    """The collision records change no trajectory: the shipped LSTP-Net's 20 trials of table2-orig
+    give the outcomes and steps they gave before; each robot-robot collision names a partner that
+    collided at the same step naming it back."""
+    from pathlib import Path
+    ckpt = Path(__file__).resolve().parents[1] / "checkpoints" / "lstp"
+    if not ckpt.is_dir():
+        pytest.skip("no checkpoints/lstp")
+    r = ev.evaluate_policy(str(ckpt), "table2-orig", episodes=2, seed=0)
+    got = [[(x["outcome"][0], x["steps"]) for x in r["records"] if x["episode"] == e] for e in (0, 1)]
+    assert got == _SHIPPED_TABLE2_ORIG
+    by = {(x["episode"], x["agent"]): x for x in r["records"]}
+    for (e, i), x in by.items():
+        assert (x["hit"] is None) == (x["outcome"] != "collision")
+        if x["hit"] and x["hit"]["kind"] == "robot":
+            other = by[(e, x["hit"]["index"])]
+            assert other["hit"]["kind"] == "robot" and other["hit"]["index"] == i and other["steps"] == x["steps"]
+    assert r["collision_kinds"]["robot"] + r["collision_kinds"]["obstacle"] + r["collision_kinds"]["wall"] == 10

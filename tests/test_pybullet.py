@@ -209,6 +209,69 @@ def test_collision_and_freeze():
         np.testing.assert_allclose(pos[1], [0.0, 2.0], atol=1e-4)  # frozen
 
 
+# ------------------------------------------------------------------------------------------
+# what a collision hit
+# ------------------------------------------------------------------------------------------
+def _constant_actor(cmd):
+    cmd = np.asarray(cmd, np.float64)
+    return lambda frames, vel, pos, yaw, vxy, goal, active, obstacles: cmd
+
+
+def test_hit_head_on_robots_report_each_other():
+    """Two robots driven head-on at 0.5 m/s each: both collide at the same step, robot-robot with
+    each other's index, relative and closing speed = the sum of their speeds, contact dead ahead;
+    ``BulletWorld.contacts`` finds the contacts ``in_contact`` does."""
+    from pybullet_check.eval import run_bullet_episode
+    cfg = preset("single-5").without_noise().override(world={"num_agents": 2}).eval_mode()
+    scene = scene_from_dict({"arena": [8, 8], "obstacles": [],
+                             "agents": [{"x": -1.0, "y": 0.5, "yaw": 0.0, "goal": [3.0, 0.5]},
+                                        {"x": 1.0, "y": 0.5, "yaw": math.pi, "goal": [-3.0, 0.5]}]}, cfg)
+    r = run_bullet_episode(scene, cfg, _constant_actor([[0.5, 0.0], [0.5, 0.0]]), np.random.default_rng(0),
+                           max_steps=200)
+    h = r["hit"]
+    assert r["collided"].all() and r["steps"][0] == r["steps"][1]
+    assert list(h["kind"]) == ["robot", "robot"] and list(h["index"]) == [1, 0]
+    np.testing.assert_allclose(h["speed"], 1.0, atol=0.02)
+    np.testing.assert_allclose(h["closing_speed"], 1.0, atol=0.02)
+    assert np.all(np.abs(h["bearing_deg"]) < 1.0)
+    # the surrogate's closed form: contact after (2 - 0.36 - 0.01) m at 1 m/s closing, ~1.63 s
+    assert abs(r["steps"][0] * cfg.robot.dt - 1.63) < 0.1
+    with BulletWorld(scene, cfg) as w:
+        for _ in range(120):
+            w.step(np.array([[0.5, 0.0], [0.5, 0.0]]))
+            assert [c is not None for c in w.contacts()] == list(w.in_contact())
+
+
+@pytest.mark.parametrize("criterion", ["both", "contact"])
+def test_hit_obstacle_reports_its_slot(criterion):
+    """A robot driven into the second of three obstacles reports that obstacle's slot, its own
+    speed, bearing 0 -- by the clearance (the default) or by the contact point alone; a robot
+    driven into an arena wall reports a wall."""
+    from pybullet_check.eval import run_bullet_episode
+    cfg = preset("single-5").without_noise().override(world={"num_agents": 2, "walls": True}).eval_mode()
+    obstacles = [{"shape": "sphere", "x": -3.0, "y": -3.0}, {"shape": "cylinder", "x": 2.0, "y": -2.0},
+                 {"shape": "cube", "x": 3.0, "y": 3.0}]
+    scene = scene_from_dict({"arena": [8, 8], "obstacles": obstacles,
+                             "agents": [{"x": 0.0, "y": -2.0, "yaw": 0.0, "goal": [3.5, -3.5]},
+                                        {"x": 0.0, "y": 2.0, "yaw": math.pi / 2, "goal": [-2.0, -1.0]}]}, cfg)
+    r = run_bullet_episode(scene, cfg, _constant_actor([[0.8, 0.0], [0.8, 0.0]]), np.random.default_rng(0),
+                           max_steps=300, criterion=criterion)
+    h = r["hit"]
+    assert r["collided"].all()
+    assert (h["kind"][0], h["index"][0]) == ("obstacle", 1)
+    assert abs(h["bearing_deg"][0]) < 1.0
+    assert h["kind"][1] == "wall" and int(np.asarray(scene.obstacles.shape)[h["index"][1]]) == 4
+    assert abs(h["bearing_deg"][1]) < 1.0
+    if criterion == "contact":
+        # one step later than the clearance; Bullet may push back within its contact margin
+        # before any penetration (the mesh cylinder: the robot is down to ~0.1 m/s by then)
+        assert list(h["via"]) == ["contact", "contact"] and (h["depth"] > 0).all()
+        assert (h["speed"] <= 0.81).all() and (h["gap"] < 0.005).all()
+    else:
+        np.testing.assert_allclose(h["speed"], 0.8, atol=0.02)
+        assert all(v in ("clearance", "both") for v in h["via"]) and (h["gap"] < cfg.reward.collision_distance).all()
+
+
 def test_calibrated_config():
     from pybullet_check.calibrate import CALIBRATION_FILE, calibrated_config, load_calibration
     if not CALIBRATION_FILE.is_file():
@@ -248,6 +311,11 @@ def test_eval_command_one_episode(tiny_ckpt, tmp_path, capsys):
     assert set(doc["gap"]) == {"SR", "CR", "TR", "AS"}
     assert doc["records"][0]["pybullet"] in ("success", "collision", "trap")
     assert doc["max_steps"] == 30
+    assert "| collision kind | surrogate | PyBullet |" in text and "| robot-robot |" in text
+    assert set(doc["collision_kinds"]) == {"surrogate", "pybullet"}
+    rec = doc["records"][0]
+    assert {"surrogate_hit", "pybullet_hit"} <= set(rec)
+    assert (rec["pybullet_hit"] is None) == (rec["pybullet"] != "collision")
 
 
 def test_eval_orig_world_starts_on_the_circle(tiny_ckpt, tmp_path, capsys):
