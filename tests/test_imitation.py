@@ -1,0 +1,144 @@
+"""The planner expert (lstp_jax.expert) and behaviour cloning + DAgger (lstp_jax.imitation), at a
+small scale: a few scenes, a few hundred samples, a tiny network."""
+from __future__ import annotations
+
+import dataclasses
+import json
+from types import SimpleNamespace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lstp_jax import checkpoint as ckpt_mod
+from lstp_jax import expert as ex
+from lstp_jax import imitation as im
+from lstp_jax.dynamics import action_from_command
+from lstp_jax.networks import init_params, make_network
+
+SMALL = dict(net_hidden=8, stages=("single-5", "single-30"), iterations=2, episodes=4, rollout_steps=100,
+             updates=40, batch_size=64, no_progress=True)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bc") / "run"
+    cfg = im.ImitationConfig(out=str(out), **SMALL)
+    im.imitate(cfg)
+    return cfg, out
+
+
+def test_expert_reaches_the_goal_of_feasible_single30_scenes():
+    cfg = ex.control_config("single-30")  # 15 Hz, the lstp-nav recipe's env
+    scenes = ex.sample_scenes(cfg, jax.random.PRNGKey(0), 4)
+    fields = ex.plan_fields(scenes, cfg)
+    r = ex.run_expert(cfg, scenes, fields, jax.random.PRNGKey(1), 625)
+    feas = ex.reference_feasible(scenes, cfg)
+    assert feas.sum() >= 3
+    assert r["arrived"][feas].all(), (r, feas)
+    assert not r["collided"].any()
+    assert np.array_equal(np.asarray(fields.feasible), feas)
+
+
+def test_field_is_zero_at_the_goal_and_grows_with_the_path():
+    cfg = ex.control_config("single-5")
+    scenes = ex.sample_scenes(cfg, jax.random.PRNGKey(3), 1)
+    f = ex.plan_field(jax.tree.map(lambda x: x[0], scenes.obstacles), scenes.start_pos[0], scenes.goal[0], cfg)
+    g, s = scenes.goal[0, 0], scenes.start_pos[0, 0]
+    at = lambda p: float(ex.field_value(f.cost[0], f.origin, f.res, jnp.asarray(p)))
+    assert at(g) < 3 * float(f.res) * (1 + ex.ExpertConfig().clearance_weight)  # a cell or two
+    assert at(s) >= 0.95 * float(jnp.linalg.norm(s - g))  # at least the straight line
+    assert np.isfinite(np.asarray(f.cost)).all()
+
+
+def test_mc_returns():
+    r = np.array([[1.0], [0.0], [2.0], [0.0]])
+    np.testing.assert_allclose(im.mc_returns(r, 0.5)[:, 0], [1.5, 1.0, 2.0, 0.0])
+
+
+def test_regression_loss_falls(run):
+    _, out = run
+    rows = (out / "metrics.csv").read_text().strip().splitlines()
+    assert len(rows) == 3  # header + 2 iterations
+    hist = ckpt_mod.read_meta(ckpt_mod.latest(out))["history"]
+    assert hist[0]["beta"] == 1.0 and hist[1]["beta"] == 0.5
+    assert hist[0]["loss_actor"] < 0.7 * hist[0]["loss_start"]
+    assert hist[-1]["dataset"] == hist[0]["samples"] + hist[1]["samples"]
+
+
+def test_labels_are_the_expert_commands_in_action_space(run):
+    cfg = run[0]  # the run's shapes: its compiled rollout is in the persistent cache
+    env_cfg = cfg.env_config(cfg.stages[-1])
+    net = make_network("lstp", **cfg.net_kwargs())
+    params = init_params(net, jax.random.PRNGKey(0))
+    scenes = im.draw_scenes(cfg, jax.random.PRNGKey(1), cfg.episodes)
+    fields = ex.plan_fields(scenes, env_cfg, cfg.expert)
+    rec = im.make_collector(cfg, net, env_cfg)(params, scenes, fields, 1.0, jax.random.PRNGKey(2))
+    rb = env_cfg.robot
+    act = rec["active"]
+    assert act.sum() > 50
+    np.testing.assert_allclose(rec["label"], np.asarray(action_from_command(
+        jnp.asarray(rec["cmd_expert"]), rb.v_max, rb.w_max, eps=cfg.label_eps)), rtol=1e-6, atol=1e-6)
+    assert np.abs(rec["label"]).max() <= np.arctanh(1 - cfg.label_eps) + 1e-5
+    # beta = 1: the expert drove every active step, and the recorded expert command is the expert's at that pose
+    assert rec["expert"][act].all()
+    np.testing.assert_allclose(rec["cmd"][act], rec["cmd_expert"][act], atol=1e-6)
+    # ... at the pose it was recorded at (recomputed one by one: the carrot's argmin over directions may
+    # break a near-tie the other way than the batched rollout did, so most, not all, agree to the last bits)
+    same, n = 0, 0
+    for t in (0, 10, 30, 60):
+        for e in range(cfg.episodes):
+            if not act[t, e, 0]:
+                continue
+            f = jax.tree.map(lambda x: x[e], fields)
+            cmd = ex.expert_command(f, jnp.asarray(rec["pos"][t, e]), jnp.asarray(rec["yaw"][t, e]), scenes.goal[e],
+                                    jax.tree.map(lambda x: x[e], scenes.obstacles), rb, env_cfg.reward.arrival_radius,
+                                    cfg.expert)
+            n += 1
+            same += bool(np.allclose(np.asarray(cmd), rec["cmd_expert"][t, e], atol=1e-4))
+    assert n >= 8 and same >= 0.75 * n, (same, n)
+    # the same key gives the same rollout
+    rec2 = im.make_collector(cfg, net, env_cfg)(params, scenes, fields, 1.0, jax.random.PRNGKey(2))
+    np.testing.assert_array_equal(rec["label"], rec2["label"])
+    s = im.to_samples(rec, 0.99)
+    assert len(s["label"]) == act.sum() and s["scans"].shape[1:] == (5, 130)
+
+
+def test_checkpoint_loads_and_init_params_accepts_it(run):
+    cfg, out = run
+    pol = ckpt_mod.load(out)
+    assert pol.policy == "lstp" and pol.meta["update"] == cfg.iterations
+    assert pol.config.robot.dt == pytest.approx(1 / 15) and pol.config.episode.max_steps == 625
+    assert pol.net_kwargs == cfg.net_kwargs()
+    ref = init_params(pol.network(), jax.random.PRNGKey(0))
+    assert jax.tree.structure(ref) == jax.tree.structure(pol.params)
+    assert all(a.shape == b.shape for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(pol.params)))
+    from lstp_jax.policies import resolve_policy
+    assert resolve_policy(str(out)).kind == "lstp"
+    # python -m lstp_jax.train --recipe lstp-nav --init-params RUN: the warm-start check of train
+    from lstp_jax import train
+    tc = dataclasses.replace(train.TrainConfig(), **train.RECIPES["lstp-nav"], net_hidden=cfg.net_hidden,
+                             init_params=str(out))
+    got = train._warm_start_policy(tc, SimpleNamespace(net_kwargs=tc.net_kwargs(tc.preset)))
+    assert got.path == ckpt_mod.latest(out)
+    with pytest.raises(ValueError, match="differs"):
+        bad = dataclasses.replace(tc, net_hidden=16)
+        train._warm_start_policy(bad, SimpleNamespace(net_kwargs=bad.net_kwargs(bad.preset)))
+    assert json.loads((out / "imitation.json").read_text())["net_hidden"] == cfg.net_hidden
+
+
+def test_refuses_an_existing_run_and_bad_values(run, capsys):
+    _, out = run
+    assert im.main(["--out", str(out), "--no-progress"]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    for args, flag in ((["--iterations", "0"], "--iterations"), (["--stages", "multi-10"], "--stages"),
+                       (["--beta0", "1.5"], "--beta0"), (["--rollout-steps", "700"], "--rollout-steps"),
+                       (["--expert.res", "0"], "--expert.res"), (["--net-hidden", "6"], "--net-hidden")):
+        assert im.main(["--out", str(out) + "-x", *args]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error:") and flag in err, err
+    assert not (out.parent / (out.name + "-x")).exists()
+    with pytest.raises(SystemExit) as e:
+        im.main(["--iterations", "two"])
+    assert e.value.code == 2
