@@ -50,6 +50,13 @@ class RobotParams:
     wheel_torque: float = 0.10  # N m, explicit VELOCITY_CONTROL force limit per wheel
     wheel_friction: float = 1.0  # lateral friction of the wheels (x ground's 1.0)
     ground_friction: float = 1.0
+    lidar_section_radius: float | None = None  # m; None: the body is one cylinder (the default)
+    """An experiment switch: the robot's cross-section at the LiDAR plane, as the OTHER robots'
+    LiDAR sees it. When set, the body is two cylinders: ``body_radius`` from ``body_bottom`` to
+    ``lidar_height - section_half_height`` (what the robots and obstacles collide with) and a
+    turret of this radius up to ``body_top`` (what the scan plane cuts). None: one cylinder of
+    ``body_radius`` (the surrogate's disk at every height, the harness as documented)."""
+    section_half_height: float = 0.03  # m below the LiDAR plane where the turret starts
 
     @property
     def base_mass(self) -> float:
@@ -101,6 +108,18 @@ def urdf(params: RobotParams = RobotParams()) -> str:
     ws = p.wheel_spin_inertia
     ci = 0.4 * p.caster_mass * p.caster_radius ** 2
     caster_z = p.caster_radius - r
+    if p.lidar_section_radius is None:
+        body_collision = f"""    <collision><origin xyz="0 0 {body_z}"/>
+      <geometry><cylinder radius="{p.body_radius}" length="{body_h}"/></geometry></collision>"""
+    else:  # a body cylinder below the scan plane and a turret of the section radius through it
+        split = p.lidar_height - p.section_half_height
+        if not p.body_bottom < split < p.lidar_height < p.body_top:
+            raise ValueError("RobotParams: the turret must start between the body bottom and the LiDAR plane")
+        low_h, top_h = split - p.body_bottom, p.body_top - split
+        body_collision = f"""    <collision><origin xyz="0 0 {(split + p.body_bottom) / 2 - r}"/>
+      <geometry><cylinder radius="{p.body_radius}" length="{low_h}"/></geometry></collision>
+    <collision><origin xyz="0 0 {(p.body_top + split) / 2 - r}"/>
+      <geometry><cylinder radius="{p.lidar_section_radius}" length="{top_h}"/></geometry></collision>"""
 
     def wheel(name: str, y: float) -> str:
         return f"""
@@ -131,8 +150,7 @@ def urdf(params: RobotParams = RobotParams()) -> str:
   <link name="base_link">
     <inertial><origin xyz="0 0 0"/><mass value="{p.base_mass}"/>
       <inertia ixx="{ixx}" iyy="{iyy}" izz="{izz}" ixy="0" ixz="0" iyz="0"/></inertial>
-    <collision><origin xyz="0 0 {body_z}"/>
-      <geometry><cylinder radius="{p.body_radius}" length="{body_h}"/></geometry></collision>
+{body_collision}
     <visual><origin xyz="0 0 {body_z}"/>
       <geometry><cylinder radius="{p.body_radius}" length="{body_h}"/></geometry></visual>
   </link>{wheel("wheel_left", p.wheel_separation / 2)}{wheel("wheel_right", -p.wheel_separation / 2)}\

@@ -151,6 +151,23 @@ def test_robots_see_each_other_not_themselves():
         assert np.all(np.abs(noisy - z) <= preset("multi-10").lidar.noise_clip + 1e-12) or cfg.lidar.noise_std == 0
 
 
+def test_lidar_section_switch():
+    """``RobotParams.lidar_section_radius``: the others see a turret of that radius in the scan
+    plane; the body below still collides at 0.18 m; None keeps the URDF as it was."""
+    from pybullet_check.robot import urdf
+    assert "turret" not in urdf() and urdf().count("<collision>") == 5  # body, 2 wheels, 2 casters
+    d = {"obstacles": [], "agents": [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [5, 0]},
+                                     {"x": 1.0, "y": 0.0, "yaw": math.pi, "goal": [-5, 0]}]}
+    scene = scene_from_dict(d, CFG10)
+    with BulletWorld(scene, CFG10, RobotParams(lidar_section_radius=0.10)) as w:
+        z = w.scan()
+        mid = CFG10.lidar.beam_count // 2
+        assert np.all(np.abs(z[:, mid] - (1.0 - 0.10)) < 5e-3)
+        w.place(np.array([[0.0, 0.0], [0.355, 0.0]]), np.array([0.0, math.pi]))
+        pb.stepSimulation(physicsClientId=w.cid)
+        assert w.in_contact().all()  # the bodies below the plane touch at 2 x 0.18 m
+
+
 # ------------------------------------------------------------------------------------------
 # motion
 # ------------------------------------------------------------------------------------------
@@ -361,3 +378,20 @@ def test_nelder_mead_and_calibrate_command(tmp_path, capsys):
     assert 3.0 < doc["dynamics"]["wheel_accel_max"] < 9.0
     cal = calibrated_config(preset("single-5"), out)
     assert cal.dynamics.wheel_accel_max == pytest.approx(doc["dynamics"]["wheel_accel_max"])
+
+
+def test_fidelity_gap_benchmark_runs(tiny_ckpt, tmp_path, capsys):
+    """benchmarks/fidelity_gap.py on one short table1 episode, three variants: one row each, the
+    simulator a variant does not change is shared with the baseline, bad names exit 2."""
+    from benchmarks import fidelity_gap as fg
+    doc = fg.run(str(tiny_ckpt), "table1", 1, 0, ("baseline", "pybullet-contact-only", "surrogate-no-slip"),
+                 max_steps=30, progress=False)
+    assert [r["variant"] for r in doc["rows"]] == ["baseline", "pybullet-contact-only", "surrogate-no-slip"]
+    base, contact, noslip = doc["variants"]
+    assert contact["surrogate"] == base["surrogate"] and noslip["pybullet"] == base["pybullet"]
+    assert contact["bullet_options"] == {"criterion": "contact"}
+    assert noslip["surrogate_dynamics_config"]["slip_std"] == 0.0
+    assert {"surrogate_hit", "pybullet_hit"} <= set(base["records"][0])
+    assert "| variant | SR surrogate % |" in fg.markdown(doc)
+    assert fg.main(["--checkpoint", str(tiny_ckpt), "--variants", "nope"]) == 2
+    assert "unknown variant" in capsys.readouterr().err

@@ -1,0 +1,248 @@
+"""One-change experiments on the sim-to-sim gap: the same agent-trials in the surrogate and in
+PyBullet, once per named variant that changes ONE thing in one simulator (or in the shared
+evaluation config), against the harness as it is.
+
+    python benchmarks/fidelity_gap.py [--checkpoint checkpoints/lstp] [--protocol table2-orig] [--episodes 20]
+        [--seed 0] [--variants all|NAME,NAME,...] [--max-steps N] [--json OUT] [--no-progress]
+
+Every variant runs the same scenes (episodes 0..N-1 of ``--seed``, those of ``lstp_jax.evaluate``)
+with the same LiDAR-noise streams; a simulator whose inputs a variant does not change is not
+re-run (its results are shared with the baseline). Per variant it prints SR in both simulators,
+the gap (PyBullet - surrogate, points), the paired outcome agreement and the collision kinds
+(robot / obstacle / wall) in each, and ``--json`` writes the comparison per variant with the
+per-trial records (outcome, steps, what each collision hit).
+
+Variants (``VARIANTS``; ``--variants`` picks some, comma-separated):
+
+* ``baseline``: the harness as documented (docs/fidelity.md).
+* ``surrogate-calibrated``: the surrogate with ``pybullet_check/calibrated.json`` dynamics.
+* ``surrogate-no-slip``: the surrogate's slip noise off (PyBullet has none).
+* ``pybullet-clearance-only``: PyBullet's collision = clearance < 1 cm only (the surrogate's
+  criterion; no contact points).
+* ``pybullet-contact-only``: PyBullet's collision = a penetrating contact point only.
+* ``collision-distance-0``: both simulators' clearance criterion at 0 m instead of 0.01 m.
+* ``pybullet-scan-delay``: PyBullet's frame pushed at a step is the scan of the step before
+  (a one-step LiDAR latency; the surrogate scans at the end of the step).
+* ``pybullet-480hz``: PyBullet physics at 480 Hz (default 240 Hz).
+* ``pybullet-section-0.10``: the other robots' cross-section at the LiDAR plane a 0.10 m
+  turret instead of the 0.18 m disk (``RobotParams.lidar_section_radius``; bodies still collide
+  at 0.18 m).
+
+This is a benchmark command, not a test: one table2-orig episode (10 agent-trials) takes ~25 s
+per PyBullet variant on the shared 2-core machine (measured under load; the issue's 200+
+agent-trials: ~10 min per PyBullet variant, 7 of the 9 variants re-run PyBullet). ``--episodes 2``
+checks that it runs.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from lstp_jax.cli import code_version, parse, write_json  # noqa: E402
+from lstp_jax.config import Config, preset  # noqa: E402
+from lstp_jax.metrics import HIT_KIND_NAMES  # noqa: E402
+from lstp_jax.protocols import EVAL_SEED_BASE, PROTOCOLS, eval_config, get_protocol  # noqa: E402
+from pybullet_check import eval as pe  # noqa: E402
+from pybullet_check.robot import RobotParams  # noqa: E402
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One change: ``surrogate`` maps the policy's config to the surrogate's (and, with
+    ``shared``, PyBullet's too); ``bullet`` are ``run_bullet_episode`` options; ``robot`` the
+    PyBullet robot's parameters."""
+
+    name: str
+    change: str
+    surrogate: Optional[str] = None  # a key of _CONFIG_CHANGES
+    shared: bool = False  # the config change applies to PyBullet's config as well
+    bullet: tuple = ()  # (key, value) pairs of run_bullet_episode options
+    robot: RobotParams = field(default_factory=RobotParams)
+
+
+def _no_slip(cfg: Config) -> Config:
+    return cfg.override(dynamics={"slip_std": 0.0, "lateral_slip_std": 0.0})
+
+
+def _calibrated(cfg: Config) -> Config:
+    from pybullet_check.calibrate import calibrated_config
+    return calibrated_config(cfg)
+
+
+def _collision_distance_0(cfg: Config) -> Config:
+    return cfg.override(reward={"collision_distance": 0.0})
+
+
+_CONFIG_CHANGES = {"calibrated": _calibrated, "no-slip": _no_slip, "collision-distance-0": _collision_distance_0}
+
+VARIANTS = (
+    Variant("baseline", "none (the harness as documented)"),
+    Variant("surrogate-calibrated", "surrogate dynamics: pybullet_check/calibrated.json", surrogate="calibrated"),
+    Variant("surrogate-no-slip", "surrogate slip noise off", surrogate="no-slip"),
+    Variant("pybullet-clearance-only", "PyBullet collision: clearance < 1 cm only", bullet=(("criterion", "clearance"),)),
+    Variant("pybullet-contact-only", "PyBullet collision: contact points only", bullet=(("criterion", "contact"),)),
+    Variant("collision-distance-0", "both: clearance criterion 0 m (was 0.01 m)", surrogate="collision-distance-0",
+            shared=True),
+    Variant("pybullet-scan-delay", "PyBullet LiDAR one control step late", bullet=(("scan_delay", 1),)),
+    Variant("pybullet-480hz", "PyBullet physics 480 Hz (was 240 Hz)",
+            bullet=(("world_kwargs", (("physics_hz", 480.0),)),)),
+    Variant("pybullet-section-0.10", "PyBullet robots 0.10 m wide at the LiDAR plane (was 0.18 m)",
+            robot=RobotParams(lidar_section_radius=0.10)),
+)
+VARIANT_NAMES = tuple(v.name for v in VARIANTS)
+
+
+def _bullet_kwargs(v: Variant) -> dict:
+    kw = dict(v.bullet)
+    if "world_kwargs" in kw:
+        kw["world_kwargs"] = dict(kw["world_kwargs"])
+    return kw
+
+
+def run(checkpoint: str, protocol: str, episodes: int, seed: int = 0, variants=VARIANT_NAMES,
+        max_steps: int | None = None, progress: bool = True) -> dict:
+    """Every variant of ``variants`` on the same ``episodes`` scenes; returns the JSON document."""
+    by_name = {v.name: v for v in VARIANTS}
+    policy = pe.load_policy(checkpoint)
+    base_cfg = policy.config if policy.config is not None else preset(get_protocol(protocol).preset)
+    sur_cache: dict = {}
+    bul_cache: dict = {}
+    rows, out = [], []
+    for name in variants:
+        v = by_name[name]
+        t0 = time.time()
+        sur_cfg = _CONFIG_CHANGES[v.surrogate](base_cfg) if v.surrogate else base_cfg
+        bul_base = sur_cfg if v.shared else base_cfg
+        sur_policy = dataclasses.replace(policy, config=sur_cfg)
+        if sur_cfg not in sur_cache:
+            sur_cache[sur_cfg] = pe.surrogate_results(sur_policy, protocol, episodes, seed, None, max_steps, progress)
+        sur = sur_cache[sur_cfg]
+        cfg = eval_config(protocol, bul_base, max_steps)
+        kw = _bullet_kwargs(v)
+        bkey = (cfg, v.bullet, v.robot)
+        if bkey not in bul_cache:
+            bul_cache[bkey] = _bullet_results(policy if not v.shared else sur_policy, cfg, episodes, seed, v.robot, kw,
+                                              progress, name)
+        bul = bul_cache[bkey]
+        cmp = pe.compare(sur, bul)
+        ck = cmp["collision_kinds"]
+        rows.append({"variant": name, "SR_surrogate": cmp["surrogate"]["SR"], "SR_pybullet": cmp["pybullet"]["SR"],
+                     "gap": cmp["gap"]["SR"], "agreement": 100 * cmp["agreement"],
+                     "kinds_surrogate": "/".join(str(ck["surrogate"][k]) for k in HIT_KIND_NAMES),
+                     "kinds_pybullet": "/".join(str(ck["pybullet"][k]) for k in HIT_KIND_NAMES)})
+        out.append({"variant": name, "change": v.change, **cmp, "wall_s": time.time() - t0,
+                    "bullet_options": kw, "robot": v.robot.to_dict(),
+                    "surrogate_dynamics_config": dataclasses.asdict(sur_cfg.dynamics),
+                    "collision_distance": {"surrogate": sur_cfg.reward.collision_distance,
+                                           "pybullet": cfg.reward.collision_distance},
+                    "records": [{"episode": rs["episode"], "agent": rs["agent"],
+                                 "surrogate": rs["outcome"], "surrogate_steps": rs["steps"], "surrogate_hit": rs["hit"],
+                                 "pybullet": rb["outcome"], "pybullet_steps": rb["steps"], "pybullet_hit": rb["hit"]}
+                                for rs, rb in zip(pe.records_with_hits(sur), pe.records_with_hits(bul))]})
+        if progress:
+            print(f"{name}: SR {rows[-1]['SR_surrogate']:.1f} / {rows[-1]['SR_pybullet']:.1f}, "
+                  f"agreement {rows[-1]['agreement']:.1f} %", file=sys.stderr)
+    a = eval_config(protocol, base_cfg).world.num_agents
+    return {"checkpoint": checkpoint, "policy": policy.label, "protocol": protocol, "episodes": episodes,
+            "agent_trials": episodes * a, "seed": seed, "max_steps": max_steps, "rows": rows, "variants": out,
+            "code_version": code_version(("lstp_jax", "pybullet_check"), per_file=True)}
+
+
+def _bullet_results(policy, cfg: Config, episodes: int, seed: int, robot: RobotParams, kw: dict, progress: bool,
+                    name: str) -> dict:
+    scenes = pe.episode_scenes(cfg, seed, episodes, None)
+    actor = pe.make_bullet_actor(policy, cfg)
+    a = cfg.world.num_agents
+    bul = {"arrived": np.zeros((episodes, a), bool), "collided": np.zeros((episodes, a), bool),
+           "steps": np.zeros((episodes, a), np.int32), "dt": cfg.robot.dt,
+           "hit": {**pe.empty_hits((episodes, a)), "gap": np.zeros((episodes, a)), "depth": np.zeros((episodes, a)),
+                   "via": np.full((episodes, a), "", dtype=object)}}
+    for e, sc in enumerate(scenes):
+        rng = np.random.default_rng([EVAL_SEED_BASE + seed, e])  # the LiDAR noise of pybullet_check.eval
+        r = pe.run_bullet_episode(sc, cfg, actor, rng, robot, **kw)
+        for k in ("arrived", "collided", "steps"):
+            bul[k][e] = r[k]
+        for k in bul["hit"]:
+            bul["hit"][k][e] = r["hit"][k]
+        if progress:
+            print(f"  {name}: PyBullet episode {e + 1}/{episodes}", file=sys.stderr)
+    return bul
+
+
+def markdown(doc: dict) -> str:
+    lines = [f"{doc['policy']}, {doc['protocol']}, {doc['agent_trials']} agent-trials per simulator "
+             f"(episodes 0-{doc['episodes'] - 1}, seed {doc['seed']}); collisions robot/obstacle/wall", "",
+             "| variant | SR surrogate % | SR PyBullet % | gap (points) | paired agreement % | "
+             "collisions surrogate | collisions PyBullet |", "|---|---|---|---|---|---|---|"]
+    for r in doc["rows"]:
+        gap = "–" if math.isnan(r["gap"]) else f"{r['gap']:+.1f}"
+        lines.append(f"| {r['variant']} | {r['SR_surrogate']:.1f} | {r['SR_pybullet']:.1f} | {gap} | "
+                     f"{r['agreement']:.1f} | {r['kinds_surrogate']} | {r['kinds_pybullet']} |")
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class FidelityGapConfig:
+    """``python benchmarks/fidelity_gap.py``: every field is a flag."""
+
+    checkpoint: str = "checkpoints/lstp"
+    """run folder, checkpoint folder, or 'orca'"""
+    protocol: str = "table2-orig"
+    """evaluation protocol (table1, table2, table1-orig, table2-orig)"""
+    episodes: int = 20
+    """episodes (agent-trials = episodes x agents)"""
+    seed: int = 0
+    """evaluation seed (the scenes of lstp_jax.evaluate)"""
+    variants: str = "all"
+    """'all' or comma-separated variant names"""
+    max_steps: Optional[int] = None
+    """T_max in 60 Hz steps (default: the protocol's)"""
+    json: Optional[str] = None
+    """write the per-variant comparisons and records here"""
+    no_progress: bool = False
+    """no progress lines on stderr"""
+
+
+def main(argv=None) -> int:
+    args = parse(FidelityGapConfig, argv, prog="python benchmarks/fidelity_gap.py", description=__doc__.split("\n\n")[0])
+    if args.protocol not in PROTOCOLS:
+        print(f"error: --protocol {args.protocol!r} is invalid; allowed: {', '.join(PROTOCOLS)}", file=sys.stderr)
+        return 2
+    if args.episodes < 1 or (args.max_steps is not None and args.max_steps < 1):
+        print("error: --episodes and --max-steps must be >= 1", file=sys.stderr)
+        return 2
+    names = VARIANT_NAMES if args.variants == "all" else tuple(n.strip() for n in args.variants.split(",") if n.strip())
+    bad = [n for n in names if n not in VARIANT_NAMES]
+    if bad or not names:
+        print(f"error: unknown variant(s) {bad}; known: {', '.join(VARIANT_NAMES)}", file=sys.stderr)
+        return 2
+    if args.json and not Path(args.json).absolute().parent.is_dir():
+        print(f"error: output folder of {args.json!r} does not exist", file=sys.stderr)
+        return 2
+    if pe._PYBULLET_ERROR is not None:
+        print(f"error: {pe._PYBULLET_ERROR}", file=sys.stderr)
+        return 2
+    try:
+        doc = run(args.checkpoint, args.protocol, args.episodes, args.seed, names, args.max_steps,
+                  progress=not args.no_progress)
+    except pe.EvalError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(markdown(doc))
+    if args.json:
+        doc["command"] = " ".join(["python", "benchmarks/fidelity_gap.py"] + list(argv if argv is not None else sys.argv[1:]))
+        write_json(args.json, doc)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
