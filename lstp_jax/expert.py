@@ -267,10 +267,10 @@ def run_expert(config: Config, scenes: Scene, fields: ExpertField, key: jax.Arra
     act = make_expert(cfg, ecfg)
     e = int(np.shape(scenes.goal)[0])
     k_reset, k_run = jax.random.split(key)
-    state, _ = jax.vmap(env.reset_to)(jax.random.split(k_reset, e), scenes)
+    state, _ = jax.jit(jax.vmap(env.reset_to))(jax.random.split(k_reset, e), scenes)
 
     @jax.jit
-    def run(state, key, arrived, collided):
+    def run(state, fields, key, arrived, collided):  # fields as an argument: not baked into the program
         def body(carry, k):
             state, arrived, collided = carry
             cmd = act(fields, state)
@@ -283,7 +283,7 @@ def run_expert(config: Config, scenes: Scene, fields: ExpertField, key: jax.Arra
     arrived = jnp.zeros(state.active.shape, bool)
     collided = jnp.zeros(state.active.shape, bool)
     for i in range(math.ceil(max_steps / chunk)):
-        state, arrived, collided = run(state, jax.random.fold_in(k_run, i), arrived, collided)
+        state, arrived, collided = run(state, fields, jax.random.fold_in(k_run, i), arrived, collided)
         if not bool(jnp.any(state.active)):
             break
     return {"arrived": np.asarray(arrived), "collided": np.asarray(collided), "steps": np.asarray(state.ep_steps)}

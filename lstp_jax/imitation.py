@@ -204,6 +204,8 @@ def make_collector(cfg: ImitationConfig, net, env_cfg: Config, chunk: int = 25):
     expert = make_expert(ecfg, cfg.expert)
     rb = ecfg.robot
 
+    reset = jax.jit(jax.vmap(env.reset_to))
+
     @jax.jit
     def run_chunk(params, state, obs, fields, beta, key):
         def body(carry, k):
@@ -229,7 +231,7 @@ def make_collector(cfg: ImitationConfig, net, env_cfg: Config, chunk: int = 25):
     def collect(params, scenes: Scene, fields: ExpertField, beta: float, key: jax.Array) -> dict:
         e = int(scenes.goal.shape[0])
         k_reset, k_run = jax.random.split(key)
-        state, obs = jax.vmap(env.reset_to)(jax.random.split(k_reset, e), scenes)
+        state, obs = reset(jax.random.split(k_reset, e), scenes)
         recs = []
         for i in range(math.ceil(cfg.rollout_steps / chunk)):
             state, obs, rec = run_chunk(params, state, obs, fields, jnp.float32(beta), jax.random.fold_in(k_run, i))

@@ -33,8 +33,8 @@ def test_expert_reaches_the_goal_of_feasible_single30_scenes():
     cfg = ex.control_config("single-30")  # 15 Hz, the lstp-nav recipe's env
     scenes = ex.sample_scenes(cfg, jax.random.PRNGKey(0), 4)
     fields = ex.plan_fields(scenes, cfg)
-    r = ex.run_expert(cfg, scenes, fields, jax.random.PRNGKey(1), 625)
-    feas = ex.reference_feasible(scenes, cfg)
+    r = ex.run_expert(cfg, scenes, fields, jax.random.PRNGKey(1), 500)
+    feas = ex.reference_feasible(scenes, cfg, res=0.04)  # the planner of lstp_jax.feasibility, on its own grid
     assert feas.sum() >= 3
     assert r["arrived"][feas].all(), (r, feas)
     assert not r["collided"].any()
@@ -87,14 +87,15 @@ def test_labels_are_the_expert_commands_in_action_space(run):
     # ... at the pose it was recorded at (recomputed one by one: the carrot's argmin over directions may
     # break a near-tie the other way than the batched rollout did, so most, not all, agree to the last bits)
     same, n = 0, 0
+    one = jax.jit(ex.expert_command, static_argnames=("robot", "arrival_radius", "ecfg"))
     for t in (0, 10, 30, 60):
         for e in range(cfg.episodes):
             if not act[t, e, 0]:
                 continue
             f = jax.tree.map(lambda x: x[e], fields)
-            cmd = ex.expert_command(f, jnp.asarray(rec["pos"][t, e]), jnp.asarray(rec["yaw"][t, e]), scenes.goal[e],
-                                    jax.tree.map(lambda x: x[e], scenes.obstacles), rb, env_cfg.reward.arrival_radius,
-                                    cfg.expert)
+            cmd = one(f, jnp.asarray(rec["pos"][t, e]), jnp.asarray(rec["yaw"][t, e]), scenes.goal[e],
+                      jax.tree.map(lambda x: x[e], scenes.obstacles), robot=rb, arrival_radius=env_cfg.reward.arrival_radius,
+                      ecfg=cfg.expert)
             n += 1
             same += bool(np.allclose(np.asarray(cmd), rec["cmd_expert"][t, e], atol=1e-4))
     assert n >= 8 and same >= 0.75 * n, (same, n)
