@@ -21,12 +21,15 @@ frame, 0 = dead ahead, > 0 to the left; ``hit_direction`` (A, 2) the world-frame
 contact), set where ``info["collided"]``. They are outputs only:
 nothing else in the step depends on them.
 
-``batch_reset`` / ``batch_step`` run many environments at once and compute the (costly) scene
-re-draw only on steps where some environment needs it (``lax.cond`` outside ``vmap``); this is
-what the trainer uses.
+``batch_reset`` / ``batch_step`` run many environments at once; ``batch_step`` is
+``jax.vmap`` of the very step of one environment (``_step``: ``_move`` -> ``_respawn`` ->
+``_finish``, which pass a ``Moved``), whose costly rare branches (re-spawn draws, scene
+re-draw) run only on steps where some environment needs them (``lstp_jax.batching`` hoists the
+condition out of the ``vmap``); this is what the trainer uses.
 """
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import jax
@@ -133,6 +136,59 @@ class EnvState:
     ep_steps: jax.Array  # (A,) steps of the current agent-episode
 
 
+@struct.dataclass
+class Hit:
+    """What each agent's collision of this step hit (``contact_info`` where ``collided``, else
+    ``HIT_NONE`` / -1 / 0): the ``hit_*`` fields of the step's ``info`` (``as_info``)."""
+
+    kind: jax.Array  # (A,) int32 ``HIT_KINDS`` code
+    index: jax.Array  # (A,) int32 other robot's index / obstacle slot, -1 when none
+    speed: jax.Array  # (A,) m/s
+    closing_speed: jax.Array  # (A,) m/s
+    bearing: jax.Array  # (A,) rad, robot frame
+    direction: jax.Array  # (A, 2) world-frame vector to the contact
+
+    @classmethod
+    def where(cls, collided: jax.Array, contact: dict) -> "Hit":
+        """``contact`` (of ``contact_info``) for the agents that ``collided``, nothing for the others."""
+        zero = lambda k: jnp.where(collided, contact[k], 0.0)
+        return cls(kind=jnp.where(collided, contact["kind"], HIT_NONE), index=jnp.where(collided, contact["index"], -1),
+                   speed=zero("speed"), closing_speed=zero("closing_speed"), bearing=zero("bearing"),
+                   direction=jnp.where(collided[:, None], contact["direction"], 0.0))
+
+    def as_info(self) -> dict:
+        return {"hit_" + f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+@struct.dataclass
+class Moved:
+    """One environment's step after the motion, the events and the local replay (``_move``),
+    before the re-spawn / new-goal draws (``_respawn``) and the sensing and reward (``_finish``).
+    Per agent (leading axis A) unless said."""
+
+    pos: jax.Array  # (A, 2) pose after the motion (restored / to be re-spawned in training)
+    yaw: jax.Array  # (A,)
+    wheels: jax.Array  # (A, 2)
+    vel: jax.Array  # (A, 2)
+    goal: jax.Array  # (A, 2)
+    collisions: jax.Array  # (A,) int32 collisions since the last fresh start
+    restored: jax.Array  # (A,) bool: put back to a replay-buffer state
+    respawned: jax.Array  # (A,) bool: needs a new start (and goal)
+    new_goal: jax.Array  # (A,) bool: needs a new goal
+    back_frames: jax.Array  # (A, F, B) frames of the replay target (training), else the old frames
+    arrived: jax.Array  # (A,) bool
+    collided: jax.Array  # (A,) bool
+    truncated: jax.Array  # (A,) bool
+    terminated: jax.Array  # (A,) bool
+    clr: jax.Array  # (A,) clearance at the pose reached, m
+    measure: jax.Array  # (A,) goal measure at the pose reached (before replay)
+    t: jax.Array  # () steps since the scene was drawn, this step included
+    cmd: jax.Array  # (A, 2) the command applied (zero for inactive agents)
+    k_scan: jax.Array  # key of the LiDAR noise
+    k_spawn: jax.Array  # key of the re-spawn / new-goal draws
+    hit: Hit
+
+
 def _observe(state: EnvState, lidar_goal_clip: float) -> Observation:
     return Observation(scans=state.frames,
                        goal=sensor.goal_features(state.pos, state.yaw, state.goal, lidar_goal_clip),
@@ -146,7 +202,6 @@ class NavEnv:
         self.config = config.validate()
         self.fixed_scene = scene
         if scene is not None and scene.start_pos.shape[0] != config.world.num_agents:
-            import dataclasses
             self.config = dataclasses.replace(
                 config, world=dataclasses.replace(config.world, num_agents=int(scene.start_pos.shape[0])))
 
@@ -188,27 +243,35 @@ class NavEnv:
         return self.reset_to(k2, self.sample_scene(k1))
 
     # -- step ----------------------------------------------------------------------------------
+    # Every entry point (``step``, ``step_command``, ``batch_step``, ``batch_step_command``) runs
+    # the one per-environment step ``_step``; the batched ones are ``jax.vmap`` of it, with the
+    # costly rare branches (re-spawn draws, scene re-draw) hoisted out of the vmap by
+    # ``lstp_jax.batching``. They differ only in how the keys are split.
     def step(self, key: jax.Array, state: EnvState, action: jax.Array):
         """One control step from a policy-space action (A, 2); auto-resets at ``max_steps``.
 
         An agent whose action has a non-finite entry gets a zero command (it brakes) and
         ``info["invalid_action"]`` says so; every other agent's step is unchanged.
         """
-        rb = self.config.robot
-        cmd, bad = _zero_invalid(dynamics.command_from_action(action, rb.v_max, rb.w_max), action)
-        return self._step_command(key, state, cmd, bad)
+        return self._step(*jax.random.split(key), state, *self._command(action))
 
     def step_command(self, key: jax.Array, state: EnvState, cmd: jax.Array):
         """One control step from physical commands (A, 2) = (v, w); auto-resets at ``max_steps``.
         A non-finite command is a zero command (``info["invalid_action"]``)."""
-        return self._step_command(key, state, *_zero_invalid(cmd, cmd))
+        return self._step(*jax.random.split(key), state, *_zero_invalid(cmd, cmd))
 
-    def _step_command(self, key: jax.Array, state: EnvState, cmd: jax.Array, bad: jax.Array):
-        k_step, k_reset = jax.random.split(key)
+    def _command(self, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(physical command, invalid agents) of a policy-space action (..., A, 2)."""
+        rb = self.config.robot
+        return _zero_invalid(dynamics.command_from_action(action, rb.v_max, rb.w_max), action)
+
+    def _step(self, k_step: jax.Array, k_reset: jax.Array, state: EnvState, cmd: jax.Array, bad: jax.Array):
+        """The step of one environment: ``step_core`` with ``k_step``, then (training) the scene
+        re-draw with ``k_reset`` where the episode is truncated (computed only when needed, also
+        under ``jax.vmap``; see ``lstp_jax.batching``)."""
         state, obs, rew, done, info = self.step_core(k_step, state, cmd)
         info["invalid_action"] = bad
         if self.config.episode.mode == "train":
-            # the re-draw runs only when needed, also under jax.vmap (see lstp_jax.batching)
             state, obs = lazy_where(info["truncated"][0], self.reset, (state, obs), k_reset)
         return state, obs, rew, done, info
 
@@ -231,16 +294,18 @@ class NavEnv:
         """The step without the scene re-draw at truncation; ``info["final_obs"]`` is its obs."""
         mid = self._move(key, state, cmd)
         if self.config.episode.mode == "train":
-            # vectorised draws unless two agents need one (then sequential, which gives the same
-            # result where at most one does); none at all on steps where no agent needs a draw
-            def draws(m, scene):
-                need = m["respawned"] | m["new_goal"]
-                return cond_any(jnp.sum(need) >= 2, lambda m, sc: self._respawn(m, sc, sequential=True),
+            # none at all on steps where no agent needs a draw; vectorised draws unless two agents
+            # of one environment need one (then sequential, which gives the same result where at
+            # most one does). Both ``cond_any`` pairs agree where their predicate is False
+            # (``_respawn`` changes only the agents that need a draw), as ``cond_any`` requires.
+            def draws(m: Moved, scene: Scene) -> Moved:
+                return cond_any(jnp.sum(m.respawned | m.new_goal) >= 2,
+                                lambda m, sc: self._respawn(m, sc, sequential=True),
                                 lambda m, sc: self._respawn(m, sc, sequential=False), m, scene)
-            mid = lazy_where(jnp.any(mid["respawned"] | mid["new_goal"]), draws, mid, mid, state.scene)
+            mid = cond_any(jnp.any(mid.respawned | mid.new_goal), draws, lambda m, sc: m, mid, state.scene)
         return self._finish(state, mid)
 
-    def _move(self, key: jax.Array, state: EnvState, cmd: jax.Array) -> dict:
+    def _move(self, key: jax.Array, state: EnvState, cmd: jax.Array) -> Moved:
         """Steps 1-4 of ``step_core`` up to (not including) the re-spawn / new-goal draws."""
         cfg = self.config
         rb, dyn, rw = cfg.robot, cfg.dynamics, cfg.reward
@@ -294,11 +359,7 @@ class NavEnv:
         truncated = jnp.broadcast_to(t >= cfg.episode.max_steps, arrived.shape)
         terminated = arrived | collided
         # what the collision hit (outputs only: nothing below depends on them)
-        hit = contact_info(pos, yaw, world_velocity(vel_drive, lateral, yaw), obs_geo, rb.radius)
-        hit = {"hit_kind": jnp.where(collided, hit["kind"], HIT_NONE),
-               "hit_index": jnp.where(collided, hit["index"], -1),
-               **{"hit_" + k: jnp.where(collided, hit[k], 0.0) for k in ("speed", "closing_speed", "bearing")},
-               "hit_direction": jnp.where(collided[:, None], hit["direction"], 0.0)}
+        hit = Hit.where(collided, contact_info(pos, yaw, world_velocity(vel_drive, lateral, yaw), obs_geo, rb.radius))
 
         # 4. local replay (training); the re-spawn / new-goal draws are ``_respawn``'s
         collisions = state.collisions + collided.astype(jnp.int32)
@@ -324,78 +385,78 @@ class NavEnv:
             vel = jnp.where(respawned[:, None], 0.0, vel)
             collisions = jnp.where(respawned, 0, collisions)
             back_frames = back.frames
-        return dict(pos=pos, yaw=yaw, wheels=wheels, vel=vel, goal=state.goal, collisions=collisions,
-                    restored=restored, respawned=respawned, new_goal=new_goal, back_frames=back_frames,
-                    arrived=arrived, collided=collided, truncated=truncated, terminated=terminated,
-                    clr=clr, dist=dist, measure=measure, t=t, cmd=cmd, k_scan=k_scan, k_spawn=k_spawn, hit=hit)
+        return Moved(pos=pos, yaw=yaw, wheels=wheels, vel=vel, goal=state.goal, collisions=collisions,
+                     restored=restored, respawned=respawned, new_goal=new_goal, back_frames=back_frames,
+                     arrived=arrived, collided=collided, truncated=truncated, terminated=terminated,
+                     clr=clr, measure=measure, t=t, cmd=cmd, k_scan=k_scan, k_spawn=k_spawn, hit=hit)
 
-    def _finish(self, state: EnvState, mid: dict):
+    def _finish(self, state: EnvState, mid: Moved):
         """Steps 5-6 of ``step_core``: sense at the final poses, reward, replay-buffer write."""
         cfg = self.config
         rb, rw = cfg.robot, cfg.reward
         train = cfg.episode.mode == "train"
         active = state.active
-        pos, yaw, goal = mid["pos"], mid["yaw"], mid["goal"]
-        restored, respawned = mid["restored"], mid["respawned"]
-        arrived, collided, terminated = mid["arrived"], mid["collided"], mid["terminated"]
-        truncated, t = mid["truncated"], mid["t"]
+        pos, yaw, goal = mid.pos, mid.yaw, mid.goal
+        restored, respawned = mid.restored, mid.respawned
+        arrived, collided, terminated = mid.arrived, mid.collided, mid.terminated
+        truncated, t = mid.truncated, mid.t
         active_next = active if train else active & ~terminated & ~truncated
 
         # 5. sense at the final poses
-        z = sensor.scan(mid["k_scan"], pos, yaw, state.scene.obstacles, cfg.lidar, rb.radius)
+        z = sensor.scan(mid.k_scan, pos, yaw, state.scene.obstacles, cfg.lidar, rb.radius)
         frames = sensor.push_frame(state.frames, z)
         frames = jnp.where(respawned[:, None, None], sensor.fill_frames(z, cfg.lidar.frames), frames)
         if train:  # (every agent stays active in training)
-            frames = jnp.where(restored[:, None, None], mid["back_frames"], frames)
+            frames = jnp.where(restored[:, None, None], mid.back_frames, frames)
         else:
             frames = jnp.where(active[:, None, None], frames, state.frames)
 
         # 6. reward (scan-based terms only for agents whose pose was not reset)
         heading_prev = sensor.goal_features(state.pos, state.yaw, state.goal, cfg.lidar.goal_clip)[..., 1]
         measure_prev = reward_mod.goal_measure(state.dist, heading_prev, rw)
-        r = reward_mod.reward(measure_prev, mid["measure"], z, mid["cmd"][:, 1], arrived, collided, cfg.lidar, rw)
+        r = reward_mod.reward(measure_prev, mid.measure, z, mid.cmd[:, 1], arrived, collided, cfg.lidar, rw)
         r = jnp.where(active, r, 0.0)
         dist_next = jnp.linalg.norm(goal - pos, axis=-1)
 
         buffer = state.buffer
         if train:
-            snap = Snapshot(pos=pos, yaw=yaw, wheels=mid["wheels"], vel=mid["vel"], frames=frames)
+            snap = Snapshot(pos=pos, yaw=yaw, wheels=mid.wheels, vel=mid.vel, frames=frames)
             buffer = write(buffer, t, snap, restored | respawned)
 
         ep_steps = state.ep_steps + active.astype(jnp.int32)
         info = {
             "arrived": arrived, "collided": collided, "truncated": truncated & active,
-            "terminated": terminated, "clearance": mid["clr"], "restored": restored, "respawned": respawned,
-            "active": active_next, "ep_steps": ep_steps, "cmd": mid["cmd"], **mid["hit"],
+            "terminated": terminated, "clearance": mid.clr, "restored": restored, "respawned": respawned,
+            "active": active_next, "ep_steps": ep_steps, "cmd": mid.cmd, **mid.hit.as_info(),
         }
         ep_steps = jnp.where(terminated, 0, ep_steps) if train else ep_steps
-        new_state = EnvState(scene=state.scene, pos=pos, yaw=yaw, wheels=mid["wheels"], vel=mid["vel"],
+        new_state = EnvState(scene=state.scene, pos=pos, yaw=yaw, wheels=mid.wheels, vel=mid.vel,
                              frames=frames, goal=goal, dist=dist_next, t=t, active=active_next,
-                             collisions=mid["collisions"], buffer=buffer, ep_steps=ep_steps)
+                             collisions=mid.collisions, buffer=buffer, ep_steps=ep_steps)
         obs = _observe(new_state, cfg.lidar.goal_clip)
         done = terminated | truncated
         info["final_obs"] = obs
         return new_state, obs, r, done, info
 
-    def _respawn(self, mid: dict, scene: Scene, sequential: bool) -> dict:
-        """Re-draw starts for ``mid["respawned"]`` and goals for them and for ``mid["new_goal"]``.
+    def _respawn(self, mid: Moved, scene: Scene, sequential: bool) -> Moved:
+        """Re-draw starts for ``mid.respawned`` and goals for them and for ``mid.new_goal``.
 
         Each draw is a uniformly random pool point that keeps ``start_separation`` to the other
         agents' positions (starts) or goals (goals) and ``min_goal_distance`` from the agent's
         own start. ``sequential=True`` draws agent by agent (a ``lax.scan``), so each draw sees
         the ones before it; ``sequential=False`` draws all agents at once, which gives exactly
         the same result whenever at most one agent needs a draw (both use the same random
-        numbers) and is ~10x cheaper. ``step_core`` / ``batch_step_command`` pick the
-        vectorised form unless two or more agents of one environment need a draw in one step.
+        numbers) and is ~10x cheaper. ``step_core`` picks the vectorised form unless two or more
+        agents of one environment need a draw in one step.
         """
         w = self.config.world
         pool, pool_valid = scene.pool, scene.pool_valid
         px, py = pool[:, 0], pool[:, 1]
         sep2, far2 = w.start_separation ** 2, w.min_goal_distance ** 2
-        pos, yaw, goal = mid["pos"], mid["yaw"], mid["goal"]
-        respawn, need_goal = mid["respawned"], mid["respawned"] | mid["new_goal"]
+        pos, yaw, goal = mid.pos, mid.yaw, mid.goal
+        respawn, need_goal = mid.respawned, mid.respawned | mid.new_goal
         a, p = pos.shape[0], pool.shape[0]
-        k = mid["k_spawn"]
+        k = mid.k_spawn
         prio_s = rng.uniform(k, 1, (a, p))
         prio_g = rng.uniform(k, 2, (a, p))
         yaw_draw = rng.uniform(k, 3, (a,), minval=-jnp.pi, maxval=jnp.pi)
@@ -431,49 +492,25 @@ class NavEnv:
             goal = jnp.where(need_goal[:, None], pool[pick(prio_g, avail_g)], goal)
             yaw = jnp.where(respawn, yaw_draw, yaw)
             pos = new_p
-        return dict(mid, pos=pos, yaw=yaw, goal=goal)
+        return mid.replace(pos=pos, yaw=yaw, goal=goal)
 
     # -- many environments -------------------------------------------------------------------
     def batch_reset(self, key: jax.Array, num_envs: int) -> tuple[EnvState, Observation]:
         return jax.vmap(self.reset)(jax.random.split(key, num_envs))
 
     def batch_step(self, key: jax.Array, state: EnvState, action: jax.Array):
-        """``step`` over a batch of environments (action (E, A, 2)); the scene re-draw of
-        truncated environments is only computed on steps where one needs it."""
-        rb = self.config.robot
-        cmd, bad = _zero_invalid(dynamics.command_from_action(action, rb.v_max, rb.w_max), action)
-        return self._batch_step_command(key, state, cmd, bad)
+        """``step`` over a batch of environments (action (E, A, 2)); the re-spawn draws and the
+        scene re-draw of truncated environments are only computed on steps where one needs it."""
+        return self._batch_step(key, state, *self._command(action))
 
     def batch_step_command(self, key: jax.Array, state: EnvState, cmd: jax.Array):
-        return self._batch_step_command(key, state, *_zero_invalid(cmd, cmd))
+        """``step_command`` over a batch of environments (cmd (E, A, 2))."""
+        return self._batch_step(key, state, *_zero_invalid(cmd, cmd))
 
-    def _batch_step_command(self, key: jax.Array, state: EnvState, cmd: jax.Array, bad: jax.Array):
-        out = self._batch_step_inner(key, state, cmd)
-        out[4]["invalid_action"] = bad
-        return out
-
-    def _batch_step_inner(self, key: jax.Array, state: EnvState, cmd: jax.Array):
+    def _batch_step(self, key: jax.Array, state: EnvState, cmd: jax.Array, bad: jax.Array):
+        """``jax.vmap(_step)`` with environment e's keys the e-th of ``split(k_step, E)`` and
+        ``split(k_reset, E)``, ``k_step, k_reset = split(key)``."""
         num_envs = cmd.shape[0]
         k_step, k_reset = jax.random.split(key)
-        if self.config.episode.mode != "train":
-            return jax.vmap(self.step_core)(jax.random.split(k_step, num_envs), state, cmd)
-        # step_core, with its re-spawn draws moved out of the vmap: skipped on steps where no
-        # agent needs one, vectorised over agents unless two agents of one environment do
-        mid = jax.vmap(self._move)(jax.random.split(k_step, num_envs), state, cmd)
-        need = mid["respawned"] | mid["new_goal"]
-        draw = lambda m: jax.vmap(lambda mm, sc: self._respawn(mm, sc, sequential=False))(m, state.scene)
-        draw_seq = lambda m: jax.vmap(lambda mm, sc: self._respawn(mm, sc, sequential=True))(m, state.scene)
-        mid = jax.lax.cond(jnp.any(need),
-                           lambda m: jax.lax.cond(jnp.any(jnp.sum(need, -1) >= 2), draw_seq, draw, m),
-                           lambda m: m, mid)
-        state, obs, rew, done, info = jax.vmap(self._finish)(state, mid)
-        trunc = info["truncated"][:, 0] | (state.t >= self.config.episode.max_steps)
-
-        def redraw(args):
-            state, obs = args
-            fresh, fresh_obs = self.batch_reset(k_reset, num_envs)
-            sel = lambda n, o: jnp.where(trunc.reshape((-1,) + (1,) * (o.ndim - 1)), n, o)
-            return jax.tree.map(sel, fresh, state), jax.tree.map(sel, fresh_obs, obs)
-
-        state, obs = jax.lax.cond(jnp.any(trunc), redraw, lambda args: args, (state, obs))
-        return state, obs, rew, done, info
+        return jax.vmap(self._step)(jax.random.split(k_step, num_envs), jax.random.split(k_reset, num_envs),
+                                    state, cmd, bad)

@@ -67,7 +67,7 @@ def test_vmapped_step_equals_the_naive_auto_reset():
         k_step, k_reset = jax.random.split(key)
         c = dynamics.command_from_action(action, env.config.robot.v_max, env.config.robot.w_max)
         mid = env._move(k_step, state, c)
-        need = mid["respawned"] | mid["new_goal"]
+        need = mid.respawned | mid.new_goal
         seq = env._respawn(mid, state.scene, sequential=True)
         par = env._respawn(mid, state.scene, sequential=False)
         mid = tree_where(jnp.sum(need) >= 2, seq, par)

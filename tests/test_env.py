@@ -201,8 +201,9 @@ def test_truncation_redraws_scene():
 
 def _respawn_case(env, key, respawned, new_goal):
     state, _ = env.reset(key)
-    mid = dict(pos=state.pos, yaw=state.yaw, goal=state.goal, respawned=jnp.asarray(respawned),
-               new_goal=jnp.asarray(new_goal), k_spawn=jax.random.fold_in(key, 7))
+    mid = env._move(key, state, jnp.zeros((env.num_agents, 2))).replace(
+        pos=state.pos, yaw=state.yaw, goal=state.goal, respawned=jnp.asarray(respawned),
+        new_goal=jnp.asarray(new_goal), k_spawn=jax.random.fold_in(key, 7))
     par = env._respawn(mid, state.scene, sequential=False)
     seq = env._respawn(mid, state.scene, sequential=True)
     return state, par, seq
@@ -218,8 +219,8 @@ def test_vectorised_respawn_equals_sequential_for_one_agent(multi):
         (resp if trial % 2 else ng)[i] = True
         state, par, seq = _respawn_case(env, jax.random.PRNGKey(trial), resp, ng)
         for k in ("pos", "yaw", "goal"):
-            np.testing.assert_array_equal(np.asarray(par[k]), np.asarray(seq[k]))
-        moved = np.any(np.asarray(par["goal"]) != np.asarray(state.goal), -1)
+            np.testing.assert_array_equal(np.asarray(getattr(par, k)), np.asarray(getattr(seq, k)))
+        moved = np.any(np.asarray(par.goal) != np.asarray(state.goal), -1)
         assert moved[i] and moved.sum() == 1  # only the agent that needed a draw got one
 
 
@@ -229,7 +230,7 @@ def test_sequential_respawn_keeps_separation_for_many_agents(multi):
     for trial in range(4):
         resp = np.arange(10) % 2 == trial % 2  # five agents re-spawn at once
         state, _, seq = _respawn_case(env, jax.random.PRNGKey(10 + trial), resp, ~resp)
-        pos, goal = np.asarray(seq["pos"]), np.asarray(seq["goal"])
+        pos, goal = np.asarray(seq.pos), np.asarray(seq.goal)
         dp = np.linalg.norm(pos[:, None] - pos[None], axis=-1) + 1e9 * np.eye(10)
         dg = np.linalg.norm(goal[:, None] - goal[None], axis=-1) + 1e9 * np.eye(10)
         assert dp.min() >= w.start_separation - 1e-5 and dg.min() >= w.start_separation - 1e-5
