@@ -44,22 +44,23 @@ Deterministic actions (the Gaussian mean) by default; ``--stochastic`` samples.
 """
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import shlex
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Annotated, Any, Callable, Literal, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import tyro
 
 from . import metrics
 from .checkpoint import CheckpointError
-from .cli import bad_counts, cli_fail, code_version, write_json
+from .cli import bad_counts, cli_fail, code_version, parse, write_json
 from .config import Config
 from .env import HIT_KINDS, NavEnv
 from .policies import PolicySpec, make_actor, resolve_policy
@@ -245,10 +246,49 @@ def _broadcast_scene(scene: Scene, n: int) -> Scene:
     return jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n,) + jnp.shape(x)), scene)
 
 
-def evaluate_policy(policy: Any, protocol: str | Protocol = "table1", episodes: int | None = None,
-                    seed: int = 0, *, stochastic: bool = False, max_steps: int | None = None,
-                    scenario: str | Path | None = None, batch_agents: int = 256, chunk: int = 100,
-                    trajectories: int = 0, progress: bool = False, with_records: bool = True) -> dict:
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """``python -m lstp_jax.evaluate POLICY...``: every field is a flag (the defaults of
+    ``evaluate_policy`` too)."""
+
+    policies: Annotated[tuple[str, ...], tyro.conf.Positional, tyro.conf.arg(metavar="POLICY")]
+    """run folder, checkpoint folder, or 'orca' (one or more)"""
+    protocol: Literal[tuple(sorted(PROTOCOLS))] = "table1"  # type: ignore[valid-type]
+    """the evaluation protocol (lstp_jax.protocols.PROTOCOLS)"""
+    episodes: Optional[int] = None
+    """episodes (None: the protocol's 1000 / 100; with --scenario: 1 per file)"""
+    seed: int = 0
+    """evaluation seed (root key PRNGKey(10000+seed), lstp_jax.protocols.EVAL_SEED_BASE + seed)"""
+    scenario: Optional[str] = None
+    """a scenario JSON file or a folder of them"""
+    json: Optional[str] = None
+    """write the summaries and per-trial records here"""
+    plot: Optional[str] = None
+    """write trajectory panels (paper Fig. 5 style) to this PNG"""
+    plot_episodes: int = 2
+    """episodes drawn by --plot"""
+    stochastic: bool = False
+    """sample actions instead of the Gaussian mean"""
+    max_steps: Optional[int] = None
+    """T_max in steps at 60 Hz (None: 2500; kept in seconds for other control rates)"""
+    batch_agents: int = 256
+    """agents simulated at once"""
+    chunk: int = 100
+    """steps per jitted chunk between host checks"""
+    no_paper: bool = False
+    """do not print the paper's rows beside"""
+    no_progress: bool = False
+    """no progress bar"""
+
+
+_D = EvaluateConfig  # the defaults of evaluate_policy are the command line's
+
+
+def evaluate_policy(policy: Any, protocol: str | Protocol = _D.protocol, episodes: int | None = _D.episodes,
+                    seed: int = _D.seed, *, stochastic: bool = _D.stochastic, max_steps: int | None = _D.max_steps,
+                    scenario: str | Path | None = _D.scenario, batch_agents: int = _D.batch_agents,
+                    chunk: int = _D.chunk, trajectories: int = 0, progress: bool = False,
+                    with_records: bool = True) -> dict:
     """Evaluate one policy (``"orca"``, a run / checkpoint path, a ``LoadedPolicy`` or a
     ``PolicySpec``) on a protocol or on one scenario file; returns the summary dict
     (``metrics.summarize`` keys plus the settings and, with ``with_records``, the per-trial
@@ -331,25 +371,9 @@ def _scenario_files(path: str | Path) -> list[Path]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m lstp_jax.evaluate", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("policies", nargs="+", metavar="POLICY", help="run folder, checkpoint folder, or 'orca'")
-    ap.add_argument("--protocol", choices=sorted(PROTOCOLS), default="table1")
-    ap.add_argument("--episodes", type=int, default=None,
-                    help="episodes (default: the protocol's 1000 / 100; with --scenario: 1 per file)")
-    ap.add_argument("--seed", type=int, default=0, help=f"evaluation seed (root key PRNGKey({EVAL_SEED_BASE}+seed))")
-    ap.add_argument("--scenario", default=None, help="a scenario JSON file or a folder of them")
-    ap.add_argument("--json", default=None, help="write the summaries and per-trial records here")
-    ap.add_argument("--plot", default=None, help="write trajectory panels (paper Fig. 5 style) to this PNG")
-    ap.add_argument("--plot-episodes", type=int, default=2, help="episodes drawn by --plot")
-    ap.add_argument("--stochastic", action="store_true", help="sample actions instead of the Gaussian mean")
-    ap.add_argument("--max-steps", type=int, default=None,
-                    help="T_max in steps at 60 Hz (default 2500; kept in seconds for other control rates)")
-    ap.add_argument("--batch-agents", type=int, default=256, help="agents simulated at once")
-    ap.add_argument("--chunk", type=int, default=100, help="steps per jitted chunk between host checks")
-    ap.add_argument("--no-paper", action="store_true", help="do not print the paper's rows beside")
-    ap.add_argument("--no-progress", action="store_true")
-    args = ap.parse_args(argv)
+    args = parse(EvaluateConfig, argv, prog="python -m lstp_jax.evaluate", description=__doc__.split("\n\n")[0])
+    if not args.policies:
+        return cli_fail("give at least one POLICY (a run folder, a checkpoint folder, or 'orca')")
     proto = PROTOCOLS[args.protocol]
     code = code_version()  # before any work: the sources as this process imported them
     if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # reuse compilations across commands

@@ -32,7 +32,6 @@ The result is written as the named preset ``pybullet-calibrated`` to
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import datetime as _dt
 import json
@@ -40,11 +39,12 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 from scipy.optimize import minimize
 
+from lstp_jax.cli import parse
 from lstp_jax.config import Config, preset
 
 from .robot import RobotParams
@@ -166,7 +166,30 @@ def test_errors(cmds: np.ndarray, bullet_poses: np.ndarray, cfg: Config, noise_s
             "noise_seeds": noise_seeds if noisy else 1}
 
 
-def calibrate(n_train: int = 8, n_test: int = 8, seconds: float = 10.0, seed: int = 0,
+@dataclasses.dataclass(frozen=True)
+class CalibrateConfig:
+    """``python -m pybullet_check.calibrate``: every field is a flag (the defaults of ``calibrate`` too)."""
+
+    train: int = 8
+    """random training sequences (plus straight and rotation)"""
+    test: int = 8
+    """held-out random sequences"""
+    seconds: float = 10.0
+    """length of every sequence (s)"""
+    seed: int = 0
+    """seed of the random sequences"""
+    out: Optional[str] = None
+    """where the preset JSON goes (None: pybullet_check/calibrated.json, CALIBRATION_FILE)"""
+    json: Optional[str] = None
+    """also write the full report here"""
+    no_progress: bool = False
+    """no progress bar"""
+
+
+_D = CalibrateConfig
+
+
+def calibrate(n_train: int = _D.train, n_test: int = _D.test, seconds: float = _D.seconds, seed: int = _D.seed,
               base: Config | None = None, params: RobotParams = RobotParams(), progress: bool = False) -> dict:
     base = preset("single-5") if base is None else base
     dt = base.robot.dt
@@ -277,19 +300,11 @@ def markdown(doc: dict) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pybullet_check.calibrate", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--train", type=int, default=8, help="random training sequences (plus straight and rotation)")
-    ap.add_argument("--test", type=int, default=8, help="held-out random sequences")
-    ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=str(CALIBRATION_FILE), help="where the preset JSON goes")
-    ap.add_argument("--json", default=None, help="also write the full report here")
-    ap.add_argument("--no-progress", action="store_true")
-    args = ap.parse_args(argv)
+    args = parse(CalibrateConfig, argv, prog="python -m pybullet_check.calibrate", description=__doc__.split("\n\n")[0])
     if args.train < 0 or args.test < 1 or args.seconds <= 0:
         print("error: --train >= 0, --test >= 1 and --seconds > 0 are required", file=sys.stderr)
         return 2
-    out = Path(args.out)
+    out = Path(args.out) if args.out is not None else CALIBRATION_FILE
     for p in (out, Path(args.json) if args.json else None):
         if p is not None and not p.absolute().parent.is_dir():
             print(f"error: output folder of {str(p)!r} does not exist", file=sys.stderr)

@@ -51,7 +51,6 @@ scenario file) is an error with exit code 2 before any work starts.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import shlex
@@ -59,15 +58,16 @@ import sys
 import time
 from functools import partial
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Annotated, Callable, Literal, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import tyro
 
 from lstp_jax import metrics, sensor
 from lstp_jax.checkpoint import CheckpointError
-from lstp_jax.cli import bad_counts, cli_fail, code_version, write_json
+from lstp_jax.cli import bad_counts, cli_fail, code_version, parse, write_json
 from lstp_jax.config import Config, preset
 from lstp_jax.dynamics import command_from_action
 from lstp_jax.evaluate import evaluate_policy
@@ -92,6 +92,33 @@ except ModuleNotFoundError as _e:  # the extra is optional: say so in --help and
     _PYBULLET_ERROR = PYBULLET_MISSING
 
 DEFAULT_TRIALS = 200
+
+
+@dataclasses.dataclass(frozen=True)
+class PybulletEvalConfig:
+    """``python -m pybullet_check.eval CKPT``: every field is a flag (the defaults of ``evaluate`` too)."""
+
+    checkpoint: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="CKPT")]
+    """run folder, checkpoint folder, or 'orca'"""
+    protocol: Literal[tuple(sorted(PROTOCOLS))] = "table2"  # type: ignore[valid-type]
+    """the evaluation protocol (lstp_jax.protocols.PROTOCOLS)"""
+    episodes: Optional[int] = None
+    """episodes (None: DEFAULT_TRIALS = 200 agent-trials: table1 200, table2 20; with --scenario 1)"""
+    seed: int = 0
+    """evaluation seed (the scenes of lstp_jax.evaluate)"""
+    scenario: Optional[str] = None
+    """a scenario JSON file used for every episode"""
+    max_steps: Optional[int] = None
+    """T_max in 60 Hz steps (None: 2500)"""
+    json: Optional[str] = None
+    """write the comparison and per-trial records here"""
+    surrogate_dynamics: Literal["default", "calibrated"] = "default"
+    """the surrogate's actuator / slip parameters: the checkpoint's own (default) or pybullet_check/calibrated.json"""
+    no_progress: bool = False
+    """no progress bar"""
+
+
+_D = PybulletEvalConfig  # the defaults of evaluate are the command line's
 
 
 class EvalError(RuntimeError):
@@ -452,10 +479,10 @@ def with_calibrated_dynamics(policy: PolicySpec, protocol: str) -> PolicySpec:
     return dataclasses.replace(policy, config=calibrated_config(base), label=policy.label + " [calibrated surrogate]")
 
 
-def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = None, seed: int = 0,
-             scenario: str | None = None, max_steps: int | None = None, progress: bool = True,
+def evaluate(policy_name: str, protocol: str = _D.protocol, episodes: int | None = _D.episodes, seed: int = _D.seed,
+             scenario: str | None = _D.scenario, max_steps: int | None = _D.max_steps, progress: bool = True,
              robot: RobotParams = RobotParams(), policy: PolicySpec | None = None,
-             surrogate_dynamics: str = "default", bullet_options: dict | None = None) -> dict:
+             surrogate_dynamics: str = _D.surrogate_dynamics, bullet_options: dict | None = None) -> dict:
     """Both simulators on the same scenes; returns the comparison dict (see ``compare``).
     ``bullet_options``: keyword arguments of ``run_bullet_episode`` (its one-change switches).
     ``surrogate_dynamics="calibrated"`` runs the surrogate with the PyBullet-calibrated dynamics
@@ -528,23 +555,10 @@ def evaluate(policy_name: str, protocol: str = "table2", episodes: int | None = 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pybullet_check.eval", description=__doc__.split("\n\n")[0],
-                                 epilog="Needs the pybullet extra: pip install -e '.[pybullet]'"
-                                        + ("" if _PYBULLET_ERROR is None else " (not installed here)."))
-    ap.add_argument("checkpoint", metavar="CKPT", help="run folder, checkpoint folder, or 'orca'")
-    ap.add_argument("--protocol", choices=sorted(PROTOCOLS), default="table2")
-    ap.add_argument("--episodes", type=int, default=None,
-                    help=f"episodes (default: {DEFAULT_TRIALS} agent-trials: table1 {DEFAULT_TRIALS}, "
-                         f"table2 {DEFAULT_TRIALS // 10}; with --scenario 1)")
-    ap.add_argument("--seed", type=int, default=0, help="evaluation seed (the scenes of lstp_jax.evaluate)")
-    ap.add_argument("--scenario", default=None, help="a scenario JSON file used for every episode")
-    ap.add_argument("--max-steps", type=int, default=None, help="T_max in 60 Hz steps (default 2500)")
-    ap.add_argument("--json", default=None, help="write the comparison and per-trial records here")
-    ap.add_argument("--surrogate-dynamics", choices=("default", "calibrated"), default="default",
-                    help="the surrogate's actuator / slip parameters: the checkpoint's own (default) or "
-                         "pybullet_check/calibrated.json")
-    ap.add_argument("--no-progress", action="store_true")
-    args = ap.parse_args(argv)
+    install = "Needs the pybullet extra: pip install -e '.[pybullet]'" + (
+        "" if _PYBULLET_ERROR is None else " (not installed here).")
+    args = parse(PybulletEvalConfig, argv, prog="python -m pybullet_check.eval",
+                 description=__doc__.split("\n\n")[0] + "\n\n" + install)
 
     fail = cli_fail
     if _PYBULLET_ERROR is not None:

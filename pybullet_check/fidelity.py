@@ -28,16 +28,15 @@ Errors are PyBullet minus surrogate: position error |p_pb - p_sur| (m) and headi
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
-from lstp_jax.cli import write_json
+from lstp_jax.cli import parse, write_json
 from lstp_jax.config import Config, preset
 
 from .calibrate import CALIBRATION_FILE, calibrated_config
@@ -62,7 +61,33 @@ def models(base: Config, use_calibrated: bool = True) -> dict[str, tuple[Config,
     return out
 
 
-def run_fidelity(seconds: float = 10.0, n_random: int = 8, seed: int = 0, noise_seeds: int = 8,
+@dataclasses.dataclass(frozen=True)
+class FidelityConfig:
+    """``python -m pybullet_check.fidelity``: every field is a flag (the defaults of ``run_fidelity`` too)."""
+
+    seconds: float = 10.0
+    """length of every sequence (s)"""
+    random: int = 8
+    """random piecewise-constant sequences"""
+    seed: int = 0
+    """seed of the random sequences"""
+    noise_seeds: int = 8
+    """slip-noise seeds of the '+noise' models"""
+    out: Optional[str] = None
+    """folder for fidelity.png (and fidelity.md)"""
+    json: Optional[str] = None
+    """write all numbers here"""
+    no_calibrated: bool = False
+    """skip the calibrated preset"""
+    no_progress: bool = False
+    """no progress bar"""
+
+
+_D = FidelityConfig
+
+
+def run_fidelity(seconds: float = _D.seconds, n_random: int = _D.random, seed: int = _D.seed,
+                 noise_seeds: int = _D.noise_seeds,
                  base: Config | None = None, params: RobotParams = RobotParams(), use_calibrated: bool = True,
                  progress: bool = False, sequences: dict[str, np.ndarray] | None = None) -> dict:
     base = preset("single-5") if base is None else base
@@ -182,16 +207,7 @@ def _public(res: dict) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pybullet_check.fidelity", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seconds", type=float, default=10.0, help="length of every sequence (s)")
-    ap.add_argument("--random", type=int, default=8, help="random piecewise-constant sequences")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--noise-seeds", type=int, default=8, help="slip-noise seeds of the '+noise' models")
-    ap.add_argument("--out", default=None, help="folder for fidelity.png (and fidelity.md)")
-    ap.add_argument("--json", default=None, help="write all numbers here")
-    ap.add_argument("--no-calibrated", action="store_true", help="skip the calibrated preset")
-    ap.add_argument("--no-progress", action="store_true")
-    args = ap.parse_args(argv)
+    args = parse(FidelityConfig, argv, prog="python -m pybullet_check.fidelity", description=__doc__.split("\n\n")[0])
     if args.seconds <= 0 or args.random < 0 or args.noise_seeds < 1:
         print("error: --seconds must be > 0, --random >= 0, --noise-seeds >= 1", file=sys.stderr)
         return 2

@@ -32,13 +32,14 @@ minor version that is refused and this exits with a message.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, Optional
 
 import numpy as np
 
@@ -59,20 +60,37 @@ def lds_angles() -> np.ndarray:
     return np.arange(360) * (2.0 * math.pi / 360)
 
 
+@dataclass(frozen=True)
+class RosBridgeConfig:
+    """``python -m pybullet_check.ros_bridge``: every field is a flag."""
+
+    scenario: Optional[Path] = None
+    """scenario JSON (one agent); None: DEFAULT_SCENE"""
+    hz: float = 30.0
+    """simulation / odometry rate, real time"""
+    scan_hz: Optional[float] = None
+    """scan rate (None: every step)"""
+    lidar: Literal["lds", "trained"] = "lds"
+    """the published scan: the TurtleBot3 LDS-01's 360 readings, or the trained LiDAR's beams"""
+    noise: bool = False
+    """the surrogate's LiDAR noise on the scans"""
+    send_goal: bool = False
+    """publish the scene's goal once the node listens"""
+    cmd_timeout: float = 0.5
+    """s; older commands count as zero"""
+    done_radius: float = 0.3
+    """m; at rest within it ends the run"""
+    timeout: float = 60.0
+    """s of simulated (= wall) time"""
+    result: Optional[Path] = None
+    """write the outcome as JSON"""
+    seed: int = 0
+    """seed of the scan noise"""
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pybullet_check.ros_bridge", description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", type=Path, help="scenario JSON (one agent); default: DEFAULT_SCENE")
-    ap.add_argument("--hz", type=float, default=30.0, help="simulation / odometry rate, real time (default 30)")
-    ap.add_argument("--scan-hz", type=float, default=None, help="scan rate (default: every step)")
-    ap.add_argument("--lidar", choices=("lds", "trained"), default="lds")
-    ap.add_argument("--noise", action="store_true", help="the surrogate's LiDAR noise on the scans")
-    ap.add_argument("--send-goal", action="store_true", help="publish the scene's goal once the node listens")
-    ap.add_argument("--cmd-timeout", type=float, default=0.5, help="s; older commands count as zero")
-    ap.add_argument("--done-radius", type=float, default=0.3, help="m; at rest within it ends the run")
-    ap.add_argument("--timeout", type=float, default=60.0, help="s of simulated (= wall) time")
-    ap.add_argument("--result", type=Path, help="write the outcome as JSON")
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
+    from lstp_jax.cli import parse
+    args = parse(RosBridgeConfig, argv, prog="python -m pybullet_check.ros_bridge", description=__doc__.splitlines()[0])
 
     if not ensure_rospy_path():
         print("error: cannot import rospy (Debian python3-rospy for this Python's minor version): "

@@ -11,13 +11,17 @@ drawn as dotted lines. Panels: training success and collision rate of finished a
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+import tyro
+
+from lstp_jax.cli import cli_fail, parse
 
 
 def read_rows(path: Path) -> dict[str, np.ndarray]:
@@ -111,12 +115,23 @@ def plot(folders: list[Path], out: Path, window: int = 20) -> Path:
     return out
 
 
+@dataclass(frozen=True)
+class PlotCurvesConfig:
+    """``python scripts/plot_learning_curves.py FOLDER...``: every field is a flag."""
+
+    folders: Annotated[tuple[str, ...], tyro.conf.Positional, tyro.conf.arg(metavar="FOLDER")]
+    """shipped checkpoint folders (or run folders), one or more"""
+    out: str = "docs/learning_curves.png"
+    """the PNG to write"""
+    window: int = 20
+    """moving-average window in updates"""
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("folders", nargs="+", help="shipped checkpoint folders (or run folders)")
-    ap.add_argument("--out", default="docs/learning_curves.png")
-    ap.add_argument("--window", type=int, default=20, help="moving-average window in updates")
-    a = ap.parse_args(argv)
+    a = parse(PlotCurvesConfig, argv, prog="python scripts/plot_learning_curves.py",
+              description=__doc__.split("\n\n")[0])
+    if not a.folders:
+        return cli_fail("give at least one FOLDER")
     try:
         print(plot([Path(f) for f in a.folders], Path(a.out), a.window))
     except FileNotFoundError as e:

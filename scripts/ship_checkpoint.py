@@ -18,8 +18,12 @@ import dataclasses
 import json
 import shutil
 from pathlib import Path
+from typing import Annotated, Optional
+
+import tyro
 
 from lstp_jax import checkpoint
+from lstp_jax.cli import parse
 from lstp_jax.ppo import PPOConfig
 from lstp_jax.train import metrics_rows, write_metrics
 
@@ -129,11 +133,23 @@ def load_config_field(run: Path, name: str):
     return json.loads(p.read_text())["train"].get(name) if p.is_file() else None
 
 
+@dataclasses.dataclass(frozen=True)
+class ShipConfig:
+    """``python scripts/ship_checkpoint.py RUN DEST``: every field is a flag."""
+
+    run: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN")]
+    """the run folder (as lstp_jax.train writes it)"""
+    dest: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="DEST")]
+    """the folder to ship to (e.g. checkpoints/NAME)"""
+    update: Optional[int] = None
+    """ship this update's checkpoint (None: the newest)"""
+
+
+def main(argv=None) -> int:
+    a = parse(ShipConfig, argv, prog="python scripts/ship_checkpoint.py", description=__doc__.split("\n\n")[0])
+    print(ship(a.run, a.dest, a.update))
+    return 0
+
+
 if __name__ == "__main__":
-    import argparse
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("run")
-    ap.add_argument("dest")
-    ap.add_argument("--update", type=int, default=None, help="ship this update's checkpoint (default: the newest)")
-    a = ap.parse_args()
-    print(ship(Path(a.run), Path(a.dest), a.update))
+    raise SystemExit(main())

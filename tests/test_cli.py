@@ -4,24 +4,117 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import json
+import re
+import shlex
+import sys
+from pathlib import Path
 
 import pytest
 
 from lstp_jax.cli import parse
 
-CONFIGS = ["lstp_jax.feasibility:FeasibilityConfig", "export.__main__:ExportConfig",
-           "benchmarks.env_throughput:EnvThroughputConfig", "benchmarks.eval_throughput:EvalThroughputConfig",
-           "benchmarks.pybullet_speed:PybulletSpeedConfig", "benchmarks.ros_latency:RosLatencyConfig",
-           "benchmarks.runtime_hz:RuntimeHzConfig", "benchmarks.train_throughput:TrainThroughputConfig",
-           "benchmarks.wrapper_throughput:WrapperThroughputConfig"]
+ROOT = Path(__file__).resolve().parents[1]
+
+# command -> its config ("module:Class", or "path/to/script.py:Class" for a script outside a package)
+COMMANDS = {
+    "python -m lstp_jax.evaluate": "lstp_jax.evaluate:EvaluateConfig",
+    "python -m lstp_jax.feasibility": "lstp_jax.feasibility:FeasibilityConfig",
+    "python -m export": "export.__main__:ExportConfig",
+    "python -m pybullet_check.eval": "pybullet_check.eval:PybulletEvalConfig",
+    "python -m pybullet_check.fidelity": "pybullet_check.fidelity:FidelityConfig",
+    "python -m pybullet_check.calibrate": "pybullet_check.calibrate:CalibrateConfig",
+    "python -m pybullet_check.ros_bridge": "pybullet_check.ros_bridge:RosBridgeConfig",
+    "python benchmarks/env_throughput.py": "benchmarks.env_throughput:EnvThroughputConfig",
+    "python benchmarks/eval_throughput.py": "benchmarks.eval_throughput:EvalThroughputConfig",
+    "python benchmarks/fidelity_gap.py": "benchmarks.fidelity_gap:FidelityGapConfig",
+    "python benchmarks/pybullet_speed.py": "benchmarks.pybullet_speed:PybulletSpeedConfig",
+    "python benchmarks/ros_latency.py": "benchmarks.ros_latency:RosLatencyConfig",
+    "python benchmarks/runtime_hz.py": "benchmarks.runtime_hz:RuntimeHzConfig",
+    "python benchmarks/train_throughput.py": "benchmarks.train_throughput:TrainThroughputConfig",
+    "python benchmarks/wrapper_throughput.py": "benchmarks.wrapper_throughput:WrapperThroughputConfig",
+    "python scripts/ship_checkpoint.py": "scripts/ship_checkpoint.py:ShipConfig",
+    "python scripts/plot_learning_curves.py": "scripts/plot_learning_curves.py:PlotCurvesConfig",
+}
+CONFIGS = list(COMMANDS.values())
+POSITIONAL = {"checkpoint", "policies", "run", "dest", "folders"}  # fields given without a flag
 
 
 def _config(name):
     mod, cls = name.split(":")
     try:
+        if mod.endswith(".py"):  # a script: imported from its folder, as it runs
+            sys.path.insert(0, str(ROOT / Path(mod).parent))
+            try:
+                return getattr(importlib.import_module(Path(mod).stem), cls)
+            finally:
+                sys.path.remove(str(ROOT / Path(mod).parent))
         return getattr(importlib.import_module(mod), cls)
     except ImportError as e:  # e.g. pybullet absent
         pytest.skip(f"{mod}: {e}")
+
+
+def _documented_commands() -> tuple[list, list]:
+    """Where the README, docs/ (text and JSON), notebooks/, scripts/, .ci and the packages' modules
+    show a command of ``COMMANDS``: (command lines, mentions). A command line starts a line (a
+    code block, a docstring's usage: ``(command, argv, where)``) and has no placeholders
+    (``...``, ``[--flag]``, ``a|b``, ``{x}``, ``$VAR``, ``<x>``); a mention is any occurrence, as
+    ``(command, flags, where)`` with the ``--flag`` names it uses."""
+    files = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md")), *sorted((ROOT / "docs").rglob("*.json")),
+             *sorted((ROOT / "notebooks").glob("*.py")), *sorted((ROOT / "scripts").glob("*.py")),
+             *sorted((ROOT / ".ci").glob("*")),
+             *sorted(f for f in ROOT.glob("*/*.py") if f.parent.name not in ("tests", "runs"))]
+    texts = [(f, f.read_text()) for f in files if f.is_file()]
+    for nb in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        cells = json.loads(nb.read_text()).get("cells", [])
+        texts.append((nb, "\n".join("".join(c.get("source", [])) for c in cells)))
+    names = "(" + "|".join(re.escape(c) for c in COMMANDS) + r")(?![\w./-])(.*)"
+    line_pat = re.compile(r"^\s*(?:[$!]\s*)?(?:[A-Z_]+=\S*\s+)*" + names)  # after a prompt / env variables
+    any_pat = re.compile(names)
+    lines_out, mentions = [], []
+    for f, text in texts:
+        for i, line in enumerate(text.replace("\\\n", " ").splitlines()):
+            where = f"{f.relative_to(ROOT)}:{i + 1}"
+            for m in any_pat.finditer(line):
+                rest = re.split(r"[`#\"')]|\s;|\s&&|\\n", m.group(2))[0]
+                mentions.append((m.group(1), re.findall(r"(?<![\w-])--([a-z][\w.-]*)", rest), where))
+            m = line_pat.match(line)
+            if m:
+                rest = re.split(r"[`#\"')]|\s;|\s&&", m.group(2))[0]
+                if any(t in rest for t in ("...", "[", "|", "{", "$", "<")):
+                    continue
+                try:
+                    lines_out.append((m.group(1), shlex.split(rest), where))
+                except ValueError:
+                    pass
+    return lines_out, mentions
+
+
+def test_every_documented_command_line_parses(capsys):
+    """Each command line shown in the README, docs/, notebooks/, scripts/, .ci and the docstrings
+    parses into its config, and every flag any of them mentions is a field of it (the flag names
+    stayed when the command lines moved to typed configs)."""
+    lines, mentions = _documented_commands()
+    assert len({c for c, _, _ in lines}) >= 5 and len({c for c, _, _ in mentions}) >= 12  # the extraction works
+    bad = []
+    for cmd, argv, where in lines:
+        try:
+            cfg = _config(COMMANDS[cmd])
+        except pytest.skip.Exception:
+            continue
+        try:
+            parse(cfg, argv, prog=cmd)
+        except SystemExit as e:
+            if e.code not in (0, None):
+                bad.append(f"{where}: {cmd} {shlex.join(argv)}: {capsys.readouterr().err.strip()}")
+    for cmd, flags, where in mentions:
+        try:
+            cfg = _config(COMMANDS[cmd])
+        except pytest.skip.Exception:
+            continue
+        known = {f.name.replace("_", "-") for f in dataclasses.fields(cfg)} | {"help"}
+        bad += [f"{where}: {cmd} --{f}: no such flag" for f in flags if f not in known]
+    assert not bad, "\n".join(bad)
 
 
 @pytest.mark.parametrize("name", CONFIGS)
@@ -33,7 +126,7 @@ def test_help_lists_every_field_with_its_docstring(name, capsys):
     assert e.value.code == 0
     out = " ".join(capsys.readouterr().out.replace("│", " ").split())
     for f in dataclasses.fields(cfg):
-        if f.name != "checkpoint":  # export's positional CKPT
+        if f.name not in POSITIONAL:
             assert "--" + f.name.replace("_", "-") in out, f.name
 
 
