@@ -48,7 +48,7 @@ from lstp_jax.cli import parse
 from lstp_jax.config import Config, preset
 
 from .robot import RobotParams
-from .rollout import (bullet_rollout, pose_errors, random_commands, rotate, straight, surrogate_batch,
+from .rollout import (SequenceArgs, bullet_rollout, pose_errors, random_commands, rotate, straight, surrogate_batch,
                       surrogate_rollout, wrap)
 
 CALIBRATION_FILE = Path(__file__).with_name("calibrated.json")
@@ -167,23 +167,15 @@ def test_errors(cmds: np.ndarray, bullet_poses: np.ndarray, cfg: Config, noise_s
 
 
 @dataclasses.dataclass(frozen=True)
-class CalibrateConfig:
+class CalibrateConfig(SequenceArgs):
     """``python -m pybullet_check.calibrate``: every field is a flag (the defaults of ``calibrate`` too)."""
 
     train: int = 8
     """random training sequences (plus straight and rotation)"""
     test: int = 8
     """held-out random sequences"""
-    seconds: float = 10.0
-    """length of every sequence (s)"""
-    seed: int = 0
-    """seed of the random sequences"""
     out: Optional[str] = None
     """where the preset JSON goes (None: pybullet_check/calibrated.json, CALIBRATION_FILE)"""
-    json: Optional[str] = None
-    """also write the full report here"""
-    no_progress: bool = False
-    """no progress bar"""
 
 
 _D = CalibrateConfig

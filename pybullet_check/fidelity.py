@@ -41,7 +41,7 @@ from lstp_jax.config import Config, preset
 
 from .calibrate import CALIBRATION_FILE, calibrated_config
 from .robot import RobotParams
-from .rollout import bullet_rollout, pose_errors, standard_sequences, surrogate_rollout
+from .rollout import SequenceArgs, bullet_rollout, pose_errors, standard_sequences, surrogate_rollout
 
 REPORT_TIMES = (1.0, 2.0, 5.0, 10.0)
 
@@ -62,25 +62,17 @@ def models(base: Config, use_calibrated: bool = True) -> dict[str, tuple[Config,
 
 
 @dataclasses.dataclass(frozen=True)
-class FidelityConfig:
+class FidelityConfig(SequenceArgs):
     """``python -m pybullet_check.fidelity``: every field is a flag (the defaults of ``run_fidelity`` too)."""
 
-    seconds: float = 10.0
-    """length of every sequence (s)"""
     random: int = 8
     """random piecewise-constant sequences"""
-    seed: int = 0
-    """seed of the random sequences"""
     noise_seeds: int = 8
     """slip-noise seeds of the '+noise' models"""
     out: Optional[str] = None
     """folder for fidelity.png (and fidelity.md)"""
-    json: Optional[str] = None
-    """write all numbers here"""
     no_calibrated: bool = False
     """skip the calibrated preset"""
-    no_progress: bool = False
-    """no progress bar"""
 
 
 _D = FidelityConfig

@@ -10,7 +10,9 @@ not recompile.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from functools import partial
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +23,21 @@ from lstp_jax.config import Config, DynamicsConfig, RobotConfig
 
 from .robot import RobotParams
 from .world import BulletWorld, SceneArrays
+
+
+@dataclass(frozen=True)
+class SequenceArgs:
+    """The flags that ``python -m pybullet_check.fidelity`` and ``.calibrate`` share: the command
+    sequences both simulators drive and the report."""
+
+    seconds: float = 10.0
+    """length of every sequence (s)"""
+    seed: int = 0
+    """seed of the random sequences"""
+    json: Optional[str] = None
+    """also write the full report (every number) here"""
+    no_progress: bool = False
+    """no progress bar"""
 
 
 # ------------------------------------------------------------------------------------------
