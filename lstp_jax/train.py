@@ -491,7 +491,9 @@ RECIPES: dict[str, dict] = {
     "spec": {},
     "lstp-nav": dict(
         control_hz=15.0, max_steps=625,  # the spec's 41.7 s episode at 15 Hz (docs/training-log.md)
-        stages=("single-5", "single-15", "single-30", "multi-10"), advance_sr=0.8, advance_window=20,
+        # multi-10-swap: multi-10's world, half of its scenes circle swaps (attempt 15: +11.7 points on
+        # table2-orig against multi-10 at the same budget; checkpoints/lstp predates it: it ended in multi-10)
+        stages=("single-5", "single-15", "single-30", "multi-10-swap"), advance_sr=0.8, advance_window=20,
         min_stage_updates=20, max_stage_updates=150, curriculum_signal="trials",
         num_envs=128, num_envs_multi=16, stagger_resets=True,  # many scenes per update, spread re-draws
         init_log_std=-1.0, reward_calibration="calibrated",

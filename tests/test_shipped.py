@@ -15,8 +15,8 @@ from lstp_jax import checkpoint
 from lstp_jax.networks import command_from_action
 
 ROOT = Path(__file__).resolve().parents[1] / "checkpoints"
-SHIPPED = {"lstp": ("lstp", "hs"), "lstp-recipe-s1": ("lstp", "hs"), "gru": ("gru", "hs"), "linear": ("linear", "hs"),
-           "cnn": ("cnn", "conventional"), "lstp-conventional": ("lstp", "conventional")}
+SHIPPED = {"lstp": ("lstp", "hs"), "lstp-recipe-s1": ("lstp", "hs"), "lstp-swap": ("lstp", "hs"), "gru": ("gru", "hs"),
+           "linear": ("linear", "hs"), "cnn": ("cnn", "conventional"), "lstp-conventional": ("lstp", "conventional")}
 PRE_CHECKSUM = {"gru", "linear", "cnn", "lstp-conventional"}
 PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, as the loader before
     # orbax's CheckpointManager (hand-written retention and renames) returned them
@@ -26,6 +26,8 @@ PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, a
     "lstp": ("d16b8e929f2fdb37a37ec7b73281cb39fb435cd6def32887c29fd73ea0806f70", 1350789),
     "lstp-conventional": ("16ae44015da5ad196aa642682bae28a384f41ece79aea14821a7987911758694", 1350789),
     "lstp-recipe-s1": ("e2a6dcda4084ef426875b2d23c965dc0dc792442ac6d4f5883bb9a661308b8cc", 1350789),
+    # shipped after the change (attempt 15), digest from the CheckpointManager-era loader
+    "lstp-swap": ("69c147e49875e98067c975711b87ce88a0cb53365d6228b43b7cdbb61f82ab51", 1350789),
 }
 
 
