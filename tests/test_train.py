@@ -108,6 +108,7 @@ TWO_DEVICES = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # ~80 s: a subprocess with two host devices compiles the whole trainer again
 def test_two_devices_match_one(tmp_path):
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     res = subprocess.run([sys.executable, "-c", TWO_DEVICES, str(tmp_path)], capture_output=True, text=True,
