@@ -34,8 +34,8 @@ class PolicySpec:
 
 
 def _run_name(path: Path) -> str:
-    p = Path(path)
-    if p.parent.name == "checkpoints":
+    p = Path(path).absolute()
+    if p.parent.name == "checkpoints" and p.name.startswith("step_"):  # RUN/checkpoints/step_N
         return f"{p.parent.parent.name}/{p.name}"
     return p.name
 
