@@ -128,12 +128,10 @@ def circle_starts_goals(obs: Obstacles, world: WorldConfig):
     return starts, goals, yaw, ok
 
 
-def _mixed_starts_goals(key, obs: Obstacles, pool, pool_valid, w: WorldConfig, k_a, k_y):
-    """Layout "mixed": with probability ``circle_fraction`` a circle swap whose start/goal points
-    are cleared of the obstacles within ``start_clearance`` (walls kept), else the random layout.
-    The pool (re-spawns, later goals) is the random layout's either way."""
-    starts, goals, ok = pick_starts_goals(k_a, pool, pool_valid, w.num_agents, w)
-    yaw = jax.random.uniform(k_y, (w.num_agents,), minval=-math.pi, maxval=math.pi)
+def _swap_some(key, obs: Obstacles, starts, goals, yaw, ok, w: WorldConfig):
+    """Layout "mixed": with probability ``circle_fraction`` replace the random layout's starts and
+    goals by a circle swap and clear its points of the obstacles within ``start_clearance`` (walls
+    kept). The pool (re-spawns, later goals) is the random layout's either way."""
     c_starts, c_goals, c_yaw, _ = circle_starts_goals(obs, w)
     sdf = footprint_sdf(jnp.concatenate([c_starts, c_goals]), obs)  # (2A, M)
     clash = (jnp.min(sdf, axis=0) < w.start_clearance) & (jnp.arange(obs.valid.shape[0]) < w.num_obstacles)
@@ -152,12 +150,11 @@ def sample_scene(key: jax.Array, config: Config) -> Scene:
     pool, pool_valid = sample_pool(k_p, obs, w, config.robot.radius)
     if w.layout == "circle":
         starts, goals, yaw, ok = circle_starts_goals(obs, w)
-    elif w.layout == "mixed":
-        starts, goals, yaw, ok, obs = _mixed_starts_goals(jax.random.fold_in(key, 4), obs, pool, pool_valid, w,
-                                                          k_a, k_y)
     else:
         starts, goals, ok = pick_starts_goals(k_a, pool, pool_valid, w.num_agents, w)
         yaw = jax.random.uniform(k_y, (w.num_agents,), minval=-math.pi, maxval=math.pi)
+        if w.layout == "mixed":
+            starts, goals, yaw, ok, obs = _swap_some(jax.random.fold_in(key, 4), obs, starts, goals, yaw, ok, w)
     return Scene(obstacles=obs, start_pos=starts, start_yaw=yaw, goal=goals, pool=pool,
                  pool_valid=pool_valid, ok=ok)
 
