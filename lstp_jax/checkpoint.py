@@ -45,6 +45,8 @@ import hashlib
 import json
 import os
 import shutil
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -139,15 +141,34 @@ def save(run_dir: str | Path, update: int, params: Any, runner: Any, meta: dict,
     # the manager's JSON item takes plain JSON types: numpy values and paths become numbers and strings
     items[META_ITEM] = ocp.args.JsonSave(json.loads(json.dumps(meta, sort_keys=True, default=json_default)))
     manager = _manager(root, keep=keep, saving=True)
+    before, done = set(threading.enumerate()), False
     try:
         if update in manager.all_steps():
             manager.delete(update)
         # force: the manager would skip a step below its newest one (after a resume from an earlier step)
         manager.save(update, args=ocp.args.Composite(**items), force=True)
         manager.wait_until_finished()
+        done = True
     finally:
         manager.close()
+        if not done:
+            _drain_writers(before)
     return root / f"{STEP_PREFIX}_{update:0{STEP_DIGITS}d}"
+
+
+WRITER_JOIN_S = 120.0
+"""How long a failed save waits for its item writers still in flight (``_drain_writers``)."""
+
+
+def _drain_writers(before: set) -> None:
+    """When one item of a save raises, orbax's composite save gives up at once while the other
+    items' writer threads (tensor writes, their metadata after commit) are still running, and they
+    go on filling the partial ``.orbax-checkpoint-tmp`` folder after the exception. Join every thread
+    this save started, so that no writer outlives the failed save and a clean-up after it is final."""
+    deadline = time.monotonic() + WRITER_JOIN_S
+    for t in threading.enumerate():
+        if t not in before and t is not threading.current_thread() and not t.daemon:
+            t.join(max(0.0, deadline - time.monotonic()))
 
 
 def _short(e: Exception, n: int = 300) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -180,22 +181,19 @@ def test_a_save_that_dies_half_way_leaves_the_previous_checkpoint_latest(tmp_pat
         raise RuntimeError("killed")
 
     monkeypatch.setattr(ocp.JsonCheckpointHandler, "_save_fn", dies)
+    before = set(threading.enumerate())
     with pytest.raises(Exception):
         checkpoint.save(run, 2, _params(), _runner(), {**META, "update": 2})
     monkeypatch.undo()
+    # the other items' writers were still running when the metadata raised: save joined them, so no
+    # thread it started outlives it (they re-created the partial folder after a clean-up in CI before)
+    assert [t.name for t in threading.enumerate() if t not in before and not t.daemon] == []
     assert not (run / "checkpoints" / "step_000000002").exists()
     partial = [p for p in (run / "checkpoints").iterdir() if p.name.startswith("step_000000002.orbax-checkpoint-tmp")]
     assert len(partial) == 1 and any(p.name.startswith("params") for p in partial[0].iterdir())
     assert checkpoint.latest(run).name == "step_000000001" and checkpoint.load(run).meta["update"] == 1
     assert checkpoint.clean_partial(run) == [p.absolute() for p in partial]
-    # A raised save (unlike a killed process) can leave the other items' writer threads in flight in
-    # this process; one may re-create the partial folder after the clean-up (seen under load in CI).
-    # A later clean-up removes it too; nothing ever appears under the final name.
-    for _ in range(50):
-        if _names(run) == ["step_000000001"]:
-            break
-        time.sleep(0.1)
-        checkpoint.clean_partial(run)
+    time.sleep(0.5)  # the clean-up is final: nothing writes there any more
     assert _names(run) == ["step_000000001"]
     assert not (run / "checkpoints" / "step_000000002").exists()
 
