@@ -177,13 +177,44 @@ class GRU(nn.Module):
         h = jnp.zeros(x.shape[:-2] + (H,), x.dtype)
         outs = []
         for t in range(x.shape[-2]):  # T is static and small (5): unrolled
-            hh = mm(h, wh)
+            # h_0 = 0, so the first step's recurrent product is exactly zero: skip its matmul
+            hh = jnp.zeros(h.shape[:-1] + (3 * H,), h.dtype) if t == 0 else mm(h, wh)
             r = nn.sigmoid(xi[..., t, :H] + hh[..., :H])
             z = nn.sigmoid(xi[..., t, H:2 * H] + hh[..., H:2 * H])
             n = jnp.tanh(xi[..., t, 2 * H:] + r * (hh[..., 2 * H:] + bhn))
             h = (1.0 - z) * n + z * h
             outs.append(h)
         return jnp.stack(outs, axis=-2)
+
+
+class LastFrameAttention(nn.Module):
+    """Multi-head attention of the last frame over all frames: (B, T, H) -> (B, H).
+
+    The same parameters (``query``/``key``/``value``/``out``, initialised alike) and the same
+    function as ``flax.linen.MultiHeadDotProductAttention(num_heads, qkv_features=H,
+    out_features=H)(h[..., -1:, :], h, h)[..., 0, :]`` (tested against it), written for a single
+    query: the scores and the weighted sum of the values are products and sums over the head
+    dimension and the T frames, which XLA fuses, instead of the batched (1 x d) @ (d x T) dots of
+    the general layer, which XLA:CPU runs as many tiny matmuls."""
+
+    num_heads: int
+    features: int
+    compute_dtype: str = "float32"
+
+    @nn.compact
+    def __call__(self, h: Array) -> Array:
+        dg = mixed_dot_general(self.compute_dtype)
+        head_dim = self.features // self.num_heads
+        dense = lambda name: nn.DenseGeneral(features=(self.num_heads, head_dim), axis=-1,  # noqa: E731
+                                             dot_general=dg, name=name)
+        q = dense("query")(h[..., -1, :])  # (B, heads, d)
+        k = dense("key")(h)  # (B, T, heads, d)
+        v = dense("value")(h)
+        q = q / jnp.sqrt(head_dim).astype(q.dtype)  # as flax's dot_product_attention_weights
+        logits = jnp.sum(q[..., None, :, :] * k, axis=-1)  # (B, T, heads)
+        w = jax.nn.softmax(logits, axis=-2)
+        x = jnp.sum(w[..., None] * v, axis=-3)  # (B, heads, d)
+        return nn.DenseGeneral(features=self.features, axis=(-2, -1), dot_general=dg, name="out")(x)
 
 
 class MLP(nn.Module):
@@ -253,9 +284,7 @@ class LSTPNet(nn.Module):
         else:
             raise ValueError(f"unknown encoder {self.encoder!r}; allowed: 'gru', 'linear'")
         if self.attention:
-            c = nn.MultiHeadDotProductAttention(
-                num_heads=self.heads, qkv_features=self.hidden, out_features=self.hidden,
-                qkv_dot_general=dg, out_dot_general=dg, name="attention")(h[..., -1:, :], h, h)[..., 0, :]
+            c = LastFrameAttention(self.heads, self.hidden, self.compute_dtype, name="attention")(h)
         else:
             c = h[..., -1, :]
         e = nn.Dense(self.state_features, dot_general=dg, name="state_enc")(s)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from lstp_jax.config import preset
-from lstp_jax.networks import (POLICIES, GRU, command_from_action, init_params, make_network,
+from lstp_jax.networks import (POLICIES, GRU, LastFrameAttention, command_from_action, init_params, make_network,
                                network_kwargs, param_count)
 
 B = 8  # one batch size for every jitted call (as in test_export): each net compiles once
@@ -191,6 +191,40 @@ def test_gru_matches_flax_grucell(nets):
         w = wh[:, j * 256:(j + 1) * 256]
         np.testing.assert_allclose(w.T @ w, np.eye(256), atol=1e-4)
     assert np.all(np.asarray(nets["lstp"][1]["params"]["gru_0"]["bi"]) == 0)
+
+
+@pytest.mark.parametrize("dtype,tol", [("float32", 2e-6), ("bfloat16", 2e-6)])
+def test_last_frame_attention_is_flax_multihead_attention(dtype, tol):
+    """LastFrameAttention against flax's MultiHeadDotProductAttention with the last frame as the
+    only query: the same parameters from the same key, the same outputs and parameter gradients
+    (random inputs; with bfloat16 matmuls both sides cast the same operands)."""
+    from lstp_jax.networks import mixed_dot_general
+    rng = np.random.default_rng(5)
+    h = jnp.asarray(rng.standard_normal((16, 5, 32)), jnp.float32)
+    ours = LastFrameAttention(4, 32, dtype)
+    dg = mixed_dot_general(dtype)
+    ref = nn.MultiHeadDotProductAttention(num_heads=4, qkv_features=32, out_features=32,
+                                          qkv_dot_general=dg, out_dot_general=dg)
+    p_ours = ours.init(jax.random.key(7), h)
+    p_ref = ref.init(jax.random.key(7), h[:, -1:], h, h)
+    assert jax.tree.structure(p_ours) == jax.tree.structure(p_ref)
+    for a, b in zip(jax.tree.leaves(p_ours), jax.tree.leaves(p_ref)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # random (not initial) parameters: zero biases would hide a bias applied in the wrong place
+    leaves, tdef = jax.tree.flatten(p_ref)
+    keys = jax.random.split(jax.random.key(8), len(leaves))
+    p = jax.tree.unflatten(tdef, [0.3 * jax.random.normal(k, x.shape) for k, x in zip(keys, leaves)])
+    f_ours = jax.jit(lambda p, h: ours.apply(p, h))
+    f_ref = jax.jit(lambda p, h: ref.apply(p, h[:, -1:], h, h)[:, 0])
+    out = np.asarray(f_ours(p, h))
+    assert out.shape == (16, 32)
+    np.testing.assert_allclose(out, np.asarray(f_ref(p, h)), atol=tol * np.abs(out).max())
+    w = jnp.asarray(rng.standard_normal((16, 32)), jnp.float32)
+    g_ours = jax.grad(lambda p: jnp.sum(f_ours(p, h) * w))(p)
+    g_ref = jax.grad(lambda p: jnp.sum(f_ref(p, h) * w))(p)
+    for a, b in zip(jax.tree.leaves(g_ours), jax.tree.leaves(g_ref)):
+        a, b = np.asarray(a), np.asarray(b)
+        np.testing.assert_allclose(a, b, atol=tol * max(np.abs(b).max(), 1e-3) * 10)
 
 
 def test_make_network_unknown():
