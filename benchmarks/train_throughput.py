@@ -1,7 +1,7 @@
 """End-to-end PPO training throughput (rollout + update) for the four policies.
 
     python benchmarks/train_throughput.py [--policies lstp gru linear cnn] [--preset single-30]
-        [--num-envs 16] [--rollout-len 256] [--updates 2] [--json OUT] [--quick]
+        [--num-envs 16] [--rollout-len 256] [--updates 2] [--baseline REV] [--json OUT] [--quick]
 
 For each policy: compile time of one update, then the mean wall time of ``--updates`` updates,
 split into the rollout (env + policy forward, measured alone) and the rest (GAE + 3 epochs x 8
@@ -9,6 +9,8 @@ minibatches of PPO). SPEC §8 settings by default (rollout 256, 3 epochs, 8 mini
 
 Each policy runs once per ``--compute-dtypes`` entry (float32, the exact path, and bfloat16,
 the trainer's mixed-precision default) in the same process, with the ratio between them.
+``--baseline REV`` also times the networks of git revision REV (``networks_at``) just before the
+current code at each setting, and the ratio column becomes current / REV.
 
 The *floor* column is what the network alone costs: XLA's FLOP count of one forward pass per
 rollout sample plus one forward+backward pass per sample and epoch, divided by this machine's
@@ -84,11 +86,32 @@ def network_flops(net, params, batch: int = 256) -> tuple[float, float]:
     return fwd, bwd
 
 
+def networks_at(rev: str):
+    """``lstp_jax/networks.py`` as it was at git revision ``rev``, loaded as a module beside the
+    current one (its relative imports resolve in the current package): the code before a change,
+    timed in the same process as the code after it."""
+    import importlib.util
+    import subprocess
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    try:
+        src = subprocess.run(["git", "show", f"{rev}:lstp_jax/networks.py"], cwd=root, capture_output=True,
+                             text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError) as e:
+        raise SystemExit(f"error: --baseline {rev!r}: cannot read lstp_jax/networks.py there ({e})")
+    name = f"lstp_jax._networks_at_{rev.replace('~', '_').replace('^', '_')}"
+    mod = importlib.util.module_from_spec(importlib.util.spec_from_loader(name, loader=None))
+    mod.__package__ = "lstp_jax"
+    exec(compile(src, f"{rev}:lstp_jax/networks.py", "exec"), mod.__dict__)
+    return mod
+
+
 def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, updates: int, rate: float,
-          compute_dtype: str = "float32", devices: int = 1) -> dict:
+          compute_dtype: str = "float32", devices: int = 1, networks=None, code: str = "HEAD") -> dict:
     cfg = preset(preset_name)
     env = NavEnv(cfg)
-    net = make_network(policy, compute_dtype=compute_dtype, **network_kwargs(cfg))
+    build = networks.make_network if networks is not None else make_network
+    net = build(policy, compute_dtype=compute_dtype, **network_kwargs(cfg))
     ppo = PPOConfig(rollout_len=rollout_len)
     tr = make_train(env, net, ppo, num_envs)
     runner = tr.init(jax.random.PRNGKey(0))
@@ -111,10 +134,10 @@ def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, update
         r = tr.rollout_fn(runner)
     jax.block_until_ready(r)
     per_rollout = (time.perf_counter() - t) / updates
-    fwd, bwd = network_flops(make_network(policy, **network_kwargs(cfg)), runner.params)  # float32 FLOPs
+    fwd, bwd = network_flops(build(policy, **network_kwargs(cfg)), runner.params)  # float32 FLOPs
     floor_s = samples * (fwd + ppo.epochs * bwd) / rate
     return {
-        "policy": policy, "compute_dtype": compute_dtype, "devices": devices, "preset": preset_name,
+        "policy": policy, "code": code, "compute_dtype": compute_dtype, "devices": devices, "preset": preset_name,
         "num_envs": num_envs, "rollout_len": rollout_len,
         "samples_per_update": samples, "params": param_count(runner.params),
         "compile_s": first - per_update, "update_s": per_update, "rollout_s": per_rollout,
@@ -144,6 +167,10 @@ class TrainThroughputConfig:
     devices: tuple[int, ...] = (1,)
     """host-device counts to time side by side (>1: the env batch and the PPO minibatches sharded over
     XLA host devices, one per core, data parallel; the trainer's --devices)"""
+    baseline: Optional[str] = None
+    """also time the networks of this git revision (``lstp_jax/networks.py`` there; e.g. a commit
+    before a change), interleaved with the current code in the same run: the ratio column is
+    current / baseline"""
     json: Optional[str] = None
     """write the results as JSON here"""
     quick: bool = False
@@ -155,21 +182,31 @@ def main(argv: list[str] | None = None) -> None:
     if a.quick:
         a = dataclasses.replace(a, rollout_len=64, updates=1)
     rate = matmul_rate()
-    rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, rate, dt, d)
-            for p in a.policies for d in a.devices for dt in a.compute_dtypes]
-    base = {r["policy"]: r["agent_steps_per_s"] for r in rows
-            if r["compute_dtype"] == a.compute_dtypes[0] and r["devices"] == a.devices[0]}
+    codes = [("HEAD", None)] + ([(a.baseline, networks_at(a.baseline))] if a.baseline else [])
+    # baseline and current one after the other for each setting, so that both see the same load
+    rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, rate, dt, d, mod, code)
+            for p in a.policies for d in a.devices for dt in a.compute_dtypes for code, mod in codes[::-1]]
+    if a.baseline:
+        base = {(r["policy"], r["compute_dtype"], r["devices"]): r["agent_steps_per_s"] for r in rows
+                if r["code"] == a.baseline}
+        ref = lambda r: base[(r["policy"], r["compute_dtype"], r["devices"])]  # noqa: E731
+        ratio_head = f"x {a.baseline}"
+    else:
+        base = {r["policy"]: r["agent_steps_per_s"] for r in rows
+                if r["compute_dtype"] == a.compute_dtypes[0] and r["devices"] == a.devices[0]}
+        ref = lambda r: base[r["policy"]]  # noqa: E731
+        ratio_head = f"x {a.compute_dtypes[0]}, {a.devices[0]} device"
     for r in rows:
-        r["speedup"] = r["agent_steps_per_s"] / base[r["policy"]]
+        r["speedup"] = r["agent_steps_per_s"] / ref(r)
         r["of_floor"] = r["agent_steps_per_s"] / r["floor_agent_steps_per_s"]
     print(f"\nmachine: {platform.machine()} {os.cpu_count()} cores, jax {jax.__version__} "
           f"{jax.default_backend()}, measured matmul {rate / 1e9:.0f} GFLOP/s; preset {a.preset}, "
           f"{a.num_envs} envs x {a.rollout_len} steps, 3 epochs x 8 minibatches\n")
-    print("| policy | matmul dtype | devices | params | compile s | rollout s | update (GAE+SGD) s | agent-steps/s | "
-          f"x {a.compute_dtypes[0]}, {a.devices[0]} device | float32 floor agent-steps/s | of floor | train MFLOP/sample |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| policy | code | matmul dtype | devices | params | compile s | rollout s | update (GAE+SGD) s | agent-steps/s | "
+          f"{ratio_head} | float32 floor agent-steps/s | of floor | train MFLOP/sample |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['policy']} | {r['compute_dtype']} | {r['devices']} | {r['params']:,} | {r['compile_s']:.1f} | "
+        print(f"| {r['policy']} | {r['code']} | {r['compute_dtype']} | {r['devices']} | {r['params']:,} | {r['compile_s']:.1f} | "
               f"{r['rollout_s']:.2f} | "
               f"{r['learn_s']:.2f} | {r['agent_steps_per_s']:,.0f} | {r['speedup']:.2f} | "
               f"{r['floor_agent_steps_per_s']:,.0f} | {100 * r['of_floor']:.0f} % | {r['train_flops_per_sample'] / 1e6:.1f} |")
