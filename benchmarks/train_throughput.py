@@ -102,6 +102,7 @@ def networks_at(rev: str):
     name = f"lstp_jax._networks_at_{rev.replace('~', '_').replace('^', '_')}"
     mod = importlib.util.module_from_spec(importlib.util.spec_from_loader(name, loader=None))
     mod.__package__ = "lstp_jax"
+    sys.modules[name] = mod  # dataclasses and flax look the module up by name
     exec(compile(src, f"{rev}:lstp_jax/networks.py", "exec"), mod.__dict__)
     return mod
 

@@ -68,6 +68,7 @@ state, Dense 128 ReLU, then a linear actor head (2) and a linear critic head (1)
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Callable, Sequence
 
@@ -155,11 +156,83 @@ def _normalise(m: nn.Module, scans: Array, state: Array) -> tuple[Array, Array]:
     return scans, state
 
 
+def _gru_forward(x: Array, wi: Array, bi: Array, wh: Array, bhn: Array, compute_dtype: str):
+    """The GRU recursion over (N, T, D) inputs: (outputs (N, T, H), what the backward pass needs)."""
+    H = wh.shape[0]
+    mm = _matmul(compute_dtype)
+    xi = mm(x, wi) + bi  # (N, T, 3H): input projection of every step at once
+    h = jnp.zeros(x.shape[:-2] + (H,), x.dtype)
+    hs, rs, zs, ns, hns = [], [], [], [], []
+    for t in range(x.shape[-2]):  # T is static and small (5): unrolled
+        # h_0 = 0, so the first step's recurrent product is exactly zero: skip its matmul
+        hh = jnp.zeros(h.shape[:-1] + (3 * H,), h.dtype) if t == 0 else mm(h, wh)
+        r = nn.sigmoid(xi[..., t, :H] + hh[..., :H])
+        z = nn.sigmoid(xi[..., t, H:2 * H] + hh[..., H:2 * H])
+        hn = hh[..., 2 * H:] + bhn
+        n = jnp.tanh(xi[..., t, 2 * H:] + r * hn)
+        h = (1.0 - z) * n + z * h
+        hs.append(h), rs.append(r), zs.append(z), ns.append(n), hns.append(hn)
+    out = jnp.stack(hs, axis=-2)
+    return out, (x, wi, wh, out, jnp.stack(rs, -2), jnp.stack(zs, -2), jnp.stack(ns, -2), jnp.stack(hns, -2))
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(5,))
+def gru_sequence(x: Array, wi: Array, bi: Array, wh: Array, bhn: Array, compute_dtype: str = "float32") -> Array:
+    """One GRU layer (``GRU``'s equations) over (N, T, D) inputs with h_0 = 0: (N, T, H).
+
+    Its gradient is written out (``_gru_backward``) rather than left to autodiff, which differentiates
+    the unrolled loop into one weight-gradient matmul per step: here the recurrent kernel's gradient
+    is one (H, N (T-1)) x (N (T-1), 3H) product and the input kernel's one (D, N T) x (N T, 3H), the
+    large matmuls a CPU runs at its full rate (tested against autodiff of the same forward)."""
+    return _gru_forward(x, wi, bi, wh, bhn, compute_dtype)[0]
+
+
+def _gru_fwd(x, wi, bi, wh, bhn, compute_dtype):
+    return _gru_forward(x, wi, bi, wh, bhn, compute_dtype)
+
+
+def _gru_backward(compute_dtype, res, g_out):
+    x, wi, wh, hs, rs, zs, ns, hns = res
+    H = wh.shape[0]
+    T = x.shape[-2]
+    mm = _matmul(compute_dtype)
+    dh = jnp.zeros_like(hs[..., 0, :])
+    dxi, dhh = [None] * T, [None] * T
+    for t in reversed(range(T)):
+        g = g_out[..., t, :] + dh  # dL/dh_t
+        h_prev = hs[..., t - 1, :] if t > 0 else jnp.zeros_like(g)
+        r, z, n, hn = rs[..., t, :], zs[..., t, :], ns[..., t, :], hns[..., t, :]
+        dn = g * (1.0 - z) * (1.0 - n * n)  # through tanh: dL/d(n's pre-activation)
+        dz = g * (h_prev - n) * z * (1.0 - z)
+        dr = dn * hn * r * (1.0 - r)
+        dxi[t] = jnp.concatenate([dr, dz, dn], -1)
+        dhh[t] = jnp.concatenate([dr, dz, dn * r], -1)
+        dh = g * z
+        if t > 0:
+            dh = dh + mm(dhh[t], wh.T)
+    dxi = jnp.stack(dxi, -2)  # (N, T, 3H)
+    d_in = dxi.reshape(-1, 3 * H)
+    dwi = mm(x.reshape(-1, x.shape[-1]).T, d_in)
+    dx = mm(dxi, wi.T)
+    dbi = jnp.sum(d_in, 0)
+    if T > 1:
+        d_rec = jnp.stack(dhh[1:], -2).reshape(-1, 3 * H)
+        dwh = mm(hs[..., :-1, :].reshape(-1, H).T, d_rec)
+    else:
+        dwh = jnp.zeros_like(wh)
+    dbhn = sum(jnp.sum(d[..., 2 * H:].reshape(-1, H), 0) for d in dhh)
+    return dx, dwi.astype(wi.dtype), dbi, dwh.astype(wh.dtype), dbhn
+
+
+gru_sequence.defvjp(_gru_fwd, _gru_backward)
+
+
 class GRU(nn.Module):
     """One GRU layer over the time axis of (B, T, D) inputs, h_0 = 0; returns (B, T, H).
 
     Equations and initialisers are those of ``flax.linen.GRUCell`` (module docstring), with the
     three gates' kernels concatenated: ``wi`` (D, 3H), ``bi`` (3H,), ``wh`` (H, 3H), ``bhn`` (H,).
+    The recursion is ``gru_sequence``, with its gradient written out.
     """
 
     features: int
@@ -168,23 +241,13 @@ class GRU(nn.Module):
     @nn.compact
     def __call__(self, x: Array) -> Array:
         H = self.features
-        mm = _matmul(self.compute_dtype)
         wi = self.param("wi", nn.initializers.lecun_normal(), (x.shape[-1], 3 * H))
         bi = self.param("bi", nn.initializers.zeros_init(), (3 * H,))
         wh = self.param("wh", _stacked_orthogonal(3), (H, 3 * H))
         bhn = self.param("bhn", nn.initializers.zeros_init(), (H,))
-        xi = mm(x, wi) + bi  # (B, T, 3H): input projection of every step at once
-        h = jnp.zeros(x.shape[:-2] + (H,), x.dtype)
-        outs = []
-        for t in range(x.shape[-2]):  # T is static and small (5): unrolled
-            # h_0 = 0, so the first step's recurrent product is exactly zero: skip its matmul
-            hh = jnp.zeros(h.shape[:-1] + (3 * H,), h.dtype) if t == 0 else mm(h, wh)
-            r = nn.sigmoid(xi[..., t, :H] + hh[..., :H])
-            z = nn.sigmoid(xi[..., t, H:2 * H] + hh[..., H:2 * H])
-            n = jnp.tanh(xi[..., t, 2 * H:] + r * (hh[..., 2 * H:] + bhn))
-            h = (1.0 - z) * n + z * h
-            outs.append(h)
-        return jnp.stack(outs, axis=-2)
+        lead = x.shape[:-2]
+        x3 = x.reshape((-1,) + x.shape[-2:])
+        return gru_sequence(x3, wi, bi, wh, bhn, self.compute_dtype).reshape(lead + x.shape[-2:-1] + (H,))
 
 
 class LastFrameAttention(nn.Module):

@@ -193,6 +193,27 @@ def test_gru_matches_flax_grucell(nets):
     assert np.all(np.asarray(nets["lstp"][1]["params"]["gru_0"]["bi"]) == 0)
 
 
+@pytest.mark.parametrize("dtype,tol", [("float32", 1e-5), ("bfloat16", 3e-2)])
+def test_gru_gradient_written_out_matches_autodiff(dtype, tol):
+    """gru_sequence's hand-written backward pass against autodiff of the same forward recursion:
+    gradients of all four parameters and of the input, random inputs and parameters, T = 5 and
+    T = 1 (with bfloat16 matmuls the two round the cotangents differently: a looser tolerance)."""
+    from lstp_jax.networks import _gru_forward, gru_sequence
+    rng = np.random.default_rng(11)
+    for T in (5, 1):
+        x = jnp.asarray(rng.standard_normal((24, T, 7)), jnp.float32)
+        args = [jnp.asarray(rng.standard_normal(s) * 0.5, jnp.float32) for s in ((7, 18), (18,), (6, 18), (6,))]
+        w = jnp.asarray(rng.standard_normal((24, T, 6)), jnp.float32)
+        ours = jax.jit(jax.grad(lambda *a: jnp.sum(gru_sequence(*a, dtype) * w), argnums=(0, 1, 2, 3, 4)))
+        ref = jax.jit(jax.grad(lambda *a: jnp.sum(_gru_forward(*a, dtype)[0] * w), argnums=(0, 1, 2, 3, 4)))
+        np.testing.assert_array_equal(np.asarray(gru_sequence(x, *args, dtype)),
+                                      np.asarray(_gru_forward(x, *args, dtype)[0]))
+        for name, a, b in zip(("x", "wi", "bi", "wh", "bhn"), ours(x, *args), ref(x, *args)):
+            a, b = np.asarray(a), np.asarray(b)
+            assert a.shape == b.shape, name
+            np.testing.assert_allclose(a, b, atol=tol * np.abs(b).max() + 1e-7, err_msg=f"{name}, T={T}")
+
+
 @pytest.mark.parametrize("dtype,tol", [("float32", 2e-6), ("bfloat16", 2e-6)])
 def test_last_frame_attention_is_flax_multihead_attention(dtype, tol):
     """LastFrameAttention against flax's MultiHeadDotProductAttention with the last frame as the
