@@ -140,6 +140,28 @@ def mixed_dot_general(compute_dtype: str) -> Callable | None:
     return dot_general
 
 
+def cpu_has_bf16_matmul() -> bool:
+    """Whether this CPU multiplies bfloat16 natively (Linux ``/proc/cpuinfo`` flags ``avx512_bf16``
+    or ``amx_bf16``); False where that cannot be read."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+def resolve_compute_dtype(compute_dtype: str) -> str:
+    """``"auto"`` -> ``"bfloat16"`` on a GPU / TPU or a CPU with native bfloat16 matmuls, else
+    ``"float32"`` (on an AVX2-only CPU bfloat16 is emulated: LSTP-Net's PPO update measured 0.89x
+    the float32 one, ``benchmarks/train_throughput.py``); any other value is returned as it is."""
+    if compute_dtype != "auto":
+        return compute_dtype
+    if jax.default_backend() in ("gpu", "tpu"):
+        return "bfloat16"
+    return "bfloat16" if cpu_has_bf16_matmul() else "float32"
+
+
 def _matmul(compute_dtype: str) -> Callable:
     """``x @ w`` (x (..., D), w (D, K)) through ``mixed_dot_general(compute_dtype)``."""
     dot = mixed_dot_general(compute_dtype)

@@ -45,7 +45,7 @@ import jax.numpy as jnp
 from . import checkpoint as ckpt_mod
 from .config import PRESETS, REWARD_CALIBRATIONS, Config, preset
 from .env import NavEnv
-from .networks import POLICIES, make_network, network_kwargs
+from .networks import POLICIES, make_network, network_kwargs, resolve_compute_dtype
 from .ppo import PPOConfig, make_train, shard_runner
 
 
@@ -120,10 +120,12 @@ class TrainConfig:
     """checkpoints kept in the run folder, the newest (0 keeps every one)"""
     net_hidden: int = 256
     """hidden size of the encoder (SPEC: 256)"""
-    compute_dtype: Literal["float32", "bfloat16"] = "bfloat16"
+    compute_dtype: Literal["auto", "float32", "bfloat16"] = "auto"
     """dtype of the network's matmuls during training: bfloat16 multiplies with float32
-    accumulation (parameters, optimiser and everything else stay float32; ~1.5-2x faster on CPUs
-    with AMX / AVX512-BF16); float32 is the exact path. Evaluation and export always run float32."""
+    accumulation (parameters, optimiser and everything else stay float32; ~1.2-2x faster on CPUs
+    with AMX / AVX512-BF16, slower where it is emulated); float32 is the exact path; auto picks
+    bfloat16 on a GPU or a CPU with native bfloat16 matmuls, else float32
+    (``networks.resolve_compute_dtype``). Evaluation and export always run float32."""
     init_log_std: float = 0.0
     """initial value of the policy's learned log-std, both action dims (SPEC: 0)"""
     init_params: Optional[str] = None
@@ -226,7 +228,8 @@ class _Stage:
         self.env_config = cfg.env_config(stage)
         self.env = NavEnv(self.env_config)
         self.net_kwargs = cfg.net_kwargs(stage)
-        self.net = make_network(cfg.policy, compute_dtype=cfg.compute_dtype, **self.net_kwargs)
+        self.compute_dtype = resolve_compute_dtype(cfg.compute_dtype)
+        self.net = make_network(cfg.policy, compute_dtype=self.compute_dtype, **self.net_kwargs)
         self.num_envs = cfg.envs_for(stage)
         self.steps_per_update = cfg.ppo.rollout_len * self.num_envs * self.env.num_agents
         ppo = cfg.ppo
@@ -306,6 +309,8 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
     cmd = command or " ".join(shlex.quote(a) for a in ["python", "-m", "lstp_jax.train"] + sys.argv[1:])
     with open(run / "command.txt", "a") as f:
         f.write(cmd + "\n")
+    if cfg.compute_dtype == "auto":
+        print(f"compute_dtype auto: {stage.compute_dtype} matmuls on this machine", flush=True)
     if len(devices) > 1:
         runner = shard_runner(runner, devices)
 

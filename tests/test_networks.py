@@ -295,3 +295,20 @@ def test_compute_dtype_rejects_unknown():
     net = make_network("lstp", compute_dtype="float16")
     with pytest.raises(ValueError, match="compute_dtype"):
         init_params(net, jax.random.key(0))
+
+
+def test_compute_dtype_auto_follows_the_cpu(monkeypatch, tmp_path):
+    """auto: bfloat16 where /proc/cpuinfo lists a native bfloat16 matmul (avx512_bf16 / amx_bf16),
+    float32 on an AVX2-only CPU; explicit values pass through."""
+    import builtins
+    from lstp_jax import networks
+    assert networks.resolve_compute_dtype("float32") == "float32"
+    assert networks.resolve_compute_dtype("bfloat16") == "bfloat16"
+    real_open = builtins.open
+    for flags, want in (("fpu sse avx2 fma", "float32"), ("fpu avx2 avx512f avx512_bf16", "bfloat16"),
+                        ("fpu avx2 amx_bf16 amx_tile", "bfloat16")):
+        fake = tmp_path / "cpuinfo"
+        fake.write_text(f"processor\t: 0\nflags\t\t: {flags}\n")
+        monkeypatch.setattr(builtins, "open", lambda p, *a, **k: real_open(fake if p == "/proc/cpuinfo" else p, *a, **k))
+        assert networks.resolve_compute_dtype("auto") == want, flags
+        monkeypatch.setattr(builtins, "open", real_open)
