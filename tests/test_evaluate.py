@@ -171,7 +171,7 @@ def test_records_say_what_a_collision_hit():
     json.dumps(metrics.strict_json(recs))  # JSON-ready
 
 
-# outcomes and steps of episodes 0-1 of table2-orig (seed 0) with the shipped checkpoints/lstp,
+# outcomes and steps of episodes 0-1 of table2-orig (seed 0) with the shipped checkpoints/lstp-a14 (checkpoints/lstp until session 7),
 # measured with the code before the collision records were added (commit 847135b)
 _SHIPPED_TABLE2_ORIG = [
     [("c", 311), ("c", 277), ("s", 566), ("c", 280), ("c", 311), ("s", 573), ("s", 662), ("s", 561), ("c", 280), ("c", 277)],
@@ -184,9 +184,9 @@ def test_shipped_outcomes_unchanged_and_hits_paired():
     give the outcomes and steps they gave before; each robot-robot collision names a partner that
     collided at the same step naming it back."""
     from pathlib import Path
-    ckpt = Path(__file__).resolve().parents[1] / "checkpoints" / "lstp"
+    ckpt = Path(__file__).resolve().parents[1] / "checkpoints" / "lstp-a14"
     if not ckpt.is_dir():
-        pytest.skip("no checkpoints/lstp")
+        pytest.skip("no checkpoints/lstp-a14")
     r = ev.evaluate_policy(str(ckpt), "table2-orig", episodes=2, seed=0)
     got = [[(x["outcome"][0], x["steps"]) for x in r["records"] if x["episode"] == e] for e in (0, 1)]
     assert got == _SHIPPED_TABLE2_ORIG

@@ -15,7 +15,7 @@ from lstp_jax import checkpoint
 from lstp_jax.networks import command_from_action
 
 ROOT = Path(__file__).resolve().parents[1] / "checkpoints"
-SHIPPED = {"lstp": ("lstp", "hs"), "lstp-recipe-s1": ("lstp", "hs"), "lstp-swap": ("lstp", "hs"), "gru": ("gru", "hs"),
+SHIPPED = {"lstp": ("lstp", "hs"), "lstp-a14": ("lstp", "hs"), "lstp-recipe-s1": ("lstp", "hs"), "lstp-swap": ("lstp", "hs"), "gru": ("gru", "hs"),
            "linear": ("linear", "hs"), "cnn": ("cnn", "conventional"), "lstp-conventional": ("lstp", "conventional")}
 PRE_CHECKSUM = {"gru", "linear", "cnn", "lstp-conventional"}
 PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, as the loader before
@@ -23,11 +23,13 @@ PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, a
     "cnn": ("ea3ec46dfd4fb831244355ed00953d17bd06cde42750a31788053cd118455d16", 291941),
     "gru": ("b142a0f0ea98e079593801d72ce0bc18a0912bb62550b0e30c8c5fb29f403449", 1087621),
     "linear": ("ab01e5535b71dd6c58f0e3b612e075a9623891b23b90f00cc667bd444c969c32", 758405),
-    "lstp": ("d16b8e929f2fdb37a37ec7b73281cb39fb435cd6def32887c29fd73ea0806f70", 1350789),
+    "lstp-a14": ("d16b8e929f2fdb37a37ec7b73281cb39fb435cd6def32887c29fd73ea0806f70", 1350789),  # was checkpoints/lstp
     "lstp-conventional": ("16ae44015da5ad196aa642682bae28a384f41ece79aea14821a7987911758694", 1350789),
-    "lstp-recipe-s1": ("e2a6dcda4084ef426875b2d23c965dc0dc792442ac6d4f5883bb9a661308b8cc", 1350789),
     # shipped after the change (attempt 15), digest from the CheckpointManager-era loader
     "lstp-swap": ("69c147e49875e98067c975711b87ce88a0cb53365d6228b43b7cdbb61f82ab51", 1350789),
+    # attempt 16 (session 7): the recipe's two runs from scratch, digests from the same loader
+    "lstp": ("6abd6da5dc6e204eeb9338f6997c45a4cfd6bf2a63c1783ba9387de6800fc268", 1350789),
+    "lstp-recipe-s1": ("1a26e16d980f88f31c8579488eb913736155a90bbf728ea24f43d0177a11fc85", 1350789),
 }
 
 
