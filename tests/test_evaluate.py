@@ -171,7 +171,8 @@ def test_records_say_what_a_collision_hit():
     json.dumps(metrics.strict_json(recs))  # JSON-ready
 
 
-# outcomes and steps of episodes 0-1 of table2-orig (seed 0) with the shipped checkpoints/lstp-a14 (checkpoints/lstp until session 7),
+# outcomes and steps of episodes 0-1 of table2-orig (seed 0) with the shipped checkpoints/lstp-a14
+# (checkpoints/lstp until session 7),
 # measured with the code before the collision records were added (commit 847135b)
 _SHIPPED_TABLE2_ORIG = [
     [("c", 311), ("c", 277), ("s", 566), ("c", 280), ("c", 311), ("s", 573), ("s", 662), ("s", 561), ("c", 280), ("c", 277)],
