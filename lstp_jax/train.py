@@ -503,8 +503,8 @@ RECIPES: dict[str, dict] = {
         num_envs=128, num_envs_multi=16, stagger_resets=True,  # many scenes per update, spread re-draws
         init_log_std=-1.0, reward_calibration="calibrated",
         ppo=PPOConfig(rollout_len=32, ent_coef=0.0),  # with the KL-adaptive step size (SPEC §8)
-        # 2.5 M agent-steps: ~90 min per run with two runs at once on the 2-core CPU (attempt 16:
-        # ~470 agent-steps/s each), inside the 2.5 h budget of one run and its evaluation
+        # 2.5 M agent-steps: 80-105 min per run with two runs at once on the 2-core CPU (attempt 16:
+        # 470-580 agent-steps/s each), inside the 2.5 h budget of one run and its evaluation
         total_steps=2_500_000, checkpoint_every=10, keep_checkpoints=5,
     ),
 }
