@@ -209,10 +209,6 @@ def gru_sequence(x: Array, wi: Array, bi: Array, wh: Array, bhn: Array, compute_
     return _gru_forward(x, wi, bi, wh, bhn, compute_dtype)[0]
 
 
-def _gru_fwd(x, wi, bi, wh, bhn, compute_dtype):
-    return _gru_forward(x, wi, bi, wh, bhn, compute_dtype)
-
-
 def _gru_backward(compute_dtype, res, g_out):
     x, wi, wh, hs, rs, zs, ns, hns = res
     H = wh.shape[0]
@@ -246,7 +242,7 @@ def _gru_backward(compute_dtype, res, g_out):
     return dx, dwi.astype(wi.dtype), dbi, dwh.astype(wh.dtype), dbhn
 
 
-gru_sequence.defvjp(_gru_fwd, _gru_backward)
+gru_sequence.defvjp(_gru_forward, _gru_backward)  # forward rule: outputs and residuals
 
 
 class GRU(nn.Module):
