@@ -316,6 +316,10 @@ PRESETS: dict[str, Config] = {
     "multi-10-swap": Config(name="multi-10-swap", world=WorldConfig(
         arena=(10.0, 10.0), num_agents=10, num_obstacles=35, layout="mixed", circle_radius=4.0,
         circle_fraction=0.5)),
+    # training stage (not SPEC §4): the original code's own training scenario, its test world with
+    # the robots on a circle of radius 15 m (train.py's create_env) instead of the test's 17 m
+    "orig-multi-10-r15": Config(name="orig-multi-10-r15", world=WorldConfig(
+        arena=(20.0, 20.0), num_agents=10, num_obstacles=35, layout="circle", circle_radius=15.0)),
 }
 """Curriculum stages / evaluation presets of SPEC §4."""
 
