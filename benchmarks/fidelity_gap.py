@@ -27,10 +27,15 @@ Variants (``VARIANTS``; ``--variants`` picks some, comma-separated):
 * ``pybullet-section-0.10``: the other robots' cross-section at the LiDAR plane a 0.10 m
   turret instead of the 0.18 m disk (``RobotParams.lidar_section_radius``; bodies still collide
   at 0.18 m).
+* ``surrogate-reseeded`` / ``pybullet-reseeded``: the same scenes under another noise stream
+  (the surrogate's slip and LiDAR noise; PyBullet's LiDAR noise): how far a simulator agrees with
+  itself. Where robots meet, small differences grow, so this is the floor of the paired
+  agreement that any two simulators can reach; the last column gives every variant's agreement
+  with the first variant run (``baseline`` unless ``--variants`` says otherwise), per simulator.
 
 This is a benchmark command, not a test: one table2-orig episode (10 agent-trials) takes ~25 s
 per PyBullet variant on the shared 2-core machine (measured under load; the issue's 200+
-agent-trials: ~10 min per PyBullet variant, 7 of the 9 variants re-run PyBullet). ``--episodes 2``
+agent-trials: ~10 min per PyBullet variant, 8 of the 11 variants re-run PyBullet). ``--episodes 2``
 checks that it runs.
 """
 from __future__ import annotations
@@ -67,6 +72,8 @@ class Variant:
     shared: bool = False  # the config change applies to PyBullet's config as well
     bullet: tuple = ()  # (key, value) pairs of run_bullet_episode options
     robot: RobotParams = field(default_factory=RobotParams)
+    noise_offset: int = 0  # the surrogate's noise streams: those of seed + noise_offset (same scenes)
+    bullet_noise_offset: int = 0  # PyBullet's LiDAR-noise stream: that of seed + bullet_noise_offset
 
 
 def _no_slip(cfg: Config) -> Config:
@@ -97,6 +104,10 @@ VARIANTS = (
             bullet=(("world_kwargs", (("physics_hz", 480.0),)),)),
     Variant("pybullet-section-0.10", "PyBullet robots 0.10 m wide at the LiDAR plane (was 0.18 m)",
             robot=RobotParams(lidar_section_radius=0.10)),
+    Variant("surrogate-reseeded", "surrogate slip / LiDAR noise from another stream (seed + 1000), same scenes",
+            noise_offset=1000),
+    Variant("pybullet-reseeded", "PyBullet LiDAR noise from another stream (seed + 1000), same scenes",
+            bullet_noise_offset=1000),
 )
 VARIANT_NAMES = tuple(v.name for v in VARIANTS)
 
@@ -117,29 +128,39 @@ def run(checkpoint: str, protocol: str, episodes: int, seed: int = 0, variants=V
     sur_cache: dict = {}
     bul_cache: dict = {}
     rows, out = [], []
+    base = None
     for name in variants:
         v = by_name[name]
         t0 = time.time()
         sur_cfg = _CONFIG_CHANGES[v.surrogate](base_cfg) if v.surrogate else base_cfg
         bul_base = sur_cfg if v.shared else base_cfg
         sur_policy = dataclasses.replace(policy, config=sur_cfg)
-        if sur_cfg not in sur_cache:
-            sur_cache[sur_cfg] = pe.surrogate_results(sur_policy, protocol, episodes, seed, None, max_steps, progress)
-        sur = sur_cache[sur_cfg]
+        skey = (sur_cfg, v.noise_offset)
+        if skey not in sur_cache:
+            sur_cache[skey] = pe.surrogate_results(sur_policy, protocol, episodes, seed, None, max_steps, progress,
+                                                   noise_seed=seed + v.noise_offset if v.noise_offset else None)
+        sur = sur_cache[skey]
         cfg = eval_config(protocol, bul_base, max_steps)
         kw = _bullet_kwargs(v)
-        bkey = (cfg, v.bullet, v.robot)
+        bkey = (cfg, v.bullet, v.robot, v.bullet_noise_offset)
         if bkey not in bul_cache:
             bul_cache[bkey] = _bullet_results(policy if not v.shared else sur_policy, cfg, episodes, seed, v.robot, kw,
-                                              progress, name)
+                                              progress, name, v.bullet_noise_offset)
         bul = bul_cache[bkey]
+        if base is None:  # the first variant run is the reference of the self-agreement columns
+            base = (sur, bul)
         cmp = pe.compare(sur, bul)
+        self_sur = 100 * pe.compare(base[0], sur)["agreement"]
+        self_bul = 100 * pe.compare(base[1], bul)["agreement"]
         ck = cmp["collision_kinds"]
         rows.append({"variant": name, "SR_surrogate": cmp["surrogate"]["SR"], "SR_pybullet": cmp["pybullet"]["SR"],
                      "gap": cmp["gap"]["SR"], "agreement": 100 * cmp["agreement"],
                      "kinds_surrogate": "/".join(str(ck["surrogate"][k]) for k in HIT_KIND_NAMES),
-                     "kinds_pybullet": "/".join(str(ck["pybullet"][k]) for k in HIT_KIND_NAMES)})
+                     "kinds_pybullet": "/".join(str(ck["pybullet"][k]) for k in HIT_KIND_NAMES),
+                     "self_surrogate": self_sur, "self_pybullet": self_bul})
         out.append({"variant": name, "change": v.change, **cmp, "wall_s": time.time() - t0,
+                    "agreement_with_first_variant": {"surrogate": self_sur / 100, "pybullet": self_bul / 100},
+                    "noise_offset": {"surrogate": v.noise_offset, "pybullet": v.bullet_noise_offset},
                     "bullet_options": kw, "robot": v.robot.to_dict(),
                     "surrogate_dynamics_config": dataclasses.asdict(sur_cfg.dynamics),
                     "collision_distance": {"surrogate": sur_cfg.reward.collision_distance,
@@ -158,7 +179,7 @@ def run(checkpoint: str, protocol: str, episodes: int, seed: int = 0, variants=V
 
 
 def _bullet_results(policy, cfg: Config, episodes: int, seed: int, robot: RobotParams, kw: dict, progress: bool,
-                    name: str) -> dict:
+                    name: str, noise_offset: int = 0) -> dict:
     scenes = pe.episode_scenes(cfg, seed, episodes, None)
     actor = pe.make_bullet_actor(policy, cfg)
     a = cfg.world.num_agents
@@ -167,7 +188,7 @@ def _bullet_results(policy, cfg: Config, episodes: int, seed: int, robot: RobotP
            "hit": {**pe.empty_hits((episodes, a)), "gap": np.zeros((episodes, a)), "depth": np.zeros((episodes, a)),
                    "via": np.full((episodes, a), "", dtype=object)}}
     for e, sc in enumerate(scenes):
-        rng = np.random.default_rng([EVAL_SEED_BASE + seed, e])  # the LiDAR noise of pybullet_check.eval
+        rng = np.random.default_rng([EVAL_SEED_BASE + seed + noise_offset, e])  # pybullet_check.eval's at offset 0
         r = pe.run_bullet_episode(sc, cfg, actor, rng, robot, **kw)
         for k in ("arrived", "collided", "steps"):
             bul[k][e] = r[k]
@@ -182,11 +203,13 @@ def markdown(doc: dict) -> str:
     lines = [f"{doc['policy']}, {doc['protocol']}, {doc['agent_trials']} agent-trials per simulator "
              f"(episodes 0-{doc['episodes'] - 1}, seed {doc['seed']}); collisions robot/obstacle/wall", "",
              "| variant | SR surrogate % | SR PyBullet % | gap (points) | paired agreement % | "
-             "collisions surrogate | collisions PyBullet |", "|---|---|---|---|---|---|---|"]
+             "collisions surrogate | collisions PyBullet | agreement with the first row: surrogate / PyBullet % |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in doc["rows"]:
         gap = "–" if math.isnan(r["gap"]) else f"{r['gap']:+.1f}"
         lines.append(f"| {r['variant']} | {r['SR_surrogate']:.1f} | {r['SR_pybullet']:.1f} | {gap} | "
-                     f"{r['agreement']:.1f} | {r['kinds_surrogate']} | {r['kinds_pybullet']} |")
+                     f"{r['agreement']:.1f} | {r['kinds_surrogate']} | {r['kinds_pybullet']} | "
+                     f"{r['self_surrogate']:.1f} / {r['self_pybullet']:.1f} |")
     return "\n".join(lines)
 
 

@@ -288,12 +288,14 @@ def evaluate_policy(policy: Any, protocol: str | Protocol = _D.protocol, episode
                     seed: int = _D.seed, *, stochastic: bool = _D.stochastic, max_steps: int | None = _D.max_steps,
                     scenario: str | Path | None = _D.scenario, batch_agents: int = _D.batch_agents,
                     chunk: int = _D.chunk, trajectories: int = 0, progress: bool = False,
-                    with_records: bool = True) -> dict:
+                    with_records: bool = True, noise_seed: int | None = None) -> dict:
     """Evaluate one policy (``"orca"``, a run / checkpoint path, a ``LoadedPolicy`` or a
     ``PolicySpec``) on a protocol or on one scenario file; returns the summary dict
     (``metrics.summarize`` keys plus the settings and, with ``with_records``, the per-trial
     ``records``). ``trajectories=k`` adds ``"trajectories"``: the first k episodes' scenes,
-    paths (T+1, A, 2) and outcomes (numpy; dropped from the JSON)."""
+    paths (T+1, A, 2) and outcomes (numpy; dropped from the JSON). ``noise_seed``: draw the reset
+    noise, the slip / LiDAR noise and the sampled actions from the episode keys of this seed
+    instead of ``seed``'s, on ``seed``'s scenes (the same trials under other noise)."""
     proto = get_protocol(protocol)
     spec = resolve_policy(policy)
     cfg = eval_config(proto, spec.config, max_steps)
@@ -320,7 +322,8 @@ def evaluate_policy(policy: Any, protocol: str | Protocol = _D.protocol, episode
         from tqdm.auto import tqdm
         bar = tqdm(total=n * a, unit="trial", desc=spec.label, dynamic_ncols=True, leave=False)
     try:
-        res = run_episodes(runner, spec.params, scenes, keys, ep_idx, max(1, batch_agents // a),
+        run_keys = keys if noise_seed is None else episode_keys(noise_seed, ep_idx)
+        res = run_episodes(runner, spec.params, scenes, run_keys, ep_idx, max(1, batch_agents // a),
                            record=range(min(trajectories, n)), bar=bar)
     finally:
         if bar is not None:
@@ -338,6 +341,7 @@ def evaluate_policy(policy: Any, protocol: str | Protocol = _D.protocol, episode
         "AS_s": summ["AS"] * dt if not math.isnan(summ["AS"]) else math.nan,
         "AS_60hz": summ["AS"] * dt * proto.hz if not math.isnan(summ["AS"]) else math.nan,
         "episodes": n, "agents": a, "seed": seed, "eval_key": f"PRNGKey({EVAL_SEED_BASE + seed})",
+        "noise_seed": seed if noise_seed is None else noise_seed,
         "deterministic": not stochastic, "control_hz": 1.0 / dt, "dt": dt,
         "max_steps": cfg.episode.max_steps, "max_seconds": cfg.episode.max_steps * dt,
         "noise": {"lidar_std": cfg.lidar.noise_std, "slip_std": cfg.dynamics.slip_std},

@@ -344,11 +344,12 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
 # the surrogate side
 # ------------------------------------------------------------------------------------------
 def surrogate_results(policy: PolicySpec, protocol: str, episodes: int, seed: int, scenario: str | None,
-                      max_steps: int | None, progress: bool) -> dict:
+                      max_steps: int | None, progress: bool, noise_seed: int | None = None) -> dict:
     """Per-trial (E, A) arrays of the surrogate on the same scenes (``evaluate_policy``), with
-    ``hit``: what each collision hit (the records' ``hit``, as (E, A) arrays of ``HIT_FIELDS``)."""
+    ``hit``: what each collision hit (the records' ``hit``, as (E, A) arrays of ``HIT_FIELDS``).
+    ``noise_seed``: the surrogate's noise streams of another seed on these scenes."""
     r = evaluate_policy(policy, protocol, episodes, seed, max_steps=max_steps, scenario=scenario,
-                        progress=progress, with_records=True)
+                        progress=progress, with_records=True, noise_seed=noise_seed)
     a = r["agents"]
     arrived = np.zeros((episodes, a), bool)
     collided = np.zeros((episodes, a), bool)

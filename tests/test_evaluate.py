@@ -8,6 +8,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from lstp_jax import evaluate as ev
@@ -127,6 +128,21 @@ def test_results_do_not_depend_on_the_batch_size(run_dir):
     four = ev.evaluate_policy(str(run_dir), "table1", batch_agents=4, **kw)
     assert one["records"] == four["records"]
     assert len({r["steps"] for r in one["records"]}) > 1  # episodes end at different times: refills differ
+
+
+def test_noise_seed_keeps_the_scenes_and_changes_the_noise(run_dir):
+    """``noise_seed`` (the fidelity benchmark's reseeded variants): the scenes of ``seed`` under the
+    noise streams of another seed; ``noise_seed == seed`` is the default run."""
+    kw = dict(episodes=2, seed=5, max_steps=20, trajectories=2)
+    base = ev.evaluate_policy(str(run_dir), "table1", **kw)
+    same = ev.evaluate_policy(str(run_dir), "table1", noise_seed=5, **kw)
+    other = ev.evaluate_policy(str(run_dir), "table1", noise_seed=1005, **kw)
+    assert same["records"] == base["records"] and other["noise_seed"] == 1005 and base["noise_seed"] == 5
+    for b, o in zip(base["trajectories"], other["trajectories"]):
+        assert np.array_equal(b["scene"].start_pos, o["scene"].start_pos)
+        assert np.array_equal(b["scene"].obstacles.pos, o["scene"].obstacles.pos)
+        assert np.allclose(b["path"][0], o["path"][0])  # same start
+        assert not np.allclose(b["path"][1:], o["path"][1:], atol=1e-6)  # other slip / LiDAR noise
 
 
 # ------------------------------------------------------------------------------------------

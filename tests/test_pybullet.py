@@ -384,11 +384,14 @@ def test_fidelity_gap_benchmark_runs(tiny_ckpt, tmp_path, capsys):
     """benchmarks/fidelity_gap.py on one short table1 episode, three variants: one row each, the
     simulator a variant does not change is shared with the baseline, bad names exit 2."""
     from benchmarks import fidelity_gap as fg
-    doc = fg.run(str(tiny_ckpt), "table1", 1, 0, ("baseline", "pybullet-contact-only", "surrogate-no-slip"),
-                 max_steps=30, progress=False)
-    assert [r["variant"] for r in doc["rows"]] == ["baseline", "pybullet-contact-only", "surrogate-no-slip"]
-    base, contact, noslip = doc["variants"]
+    names = ("baseline", "pybullet-contact-only", "surrogate-no-slip", "surrogate-reseeded")
+    doc = fg.run(str(tiny_ckpt), "table1", 1, 0, names, max_steps=30, progress=False)
+    assert [r["variant"] for r in doc["rows"]] == list(names)
+    base, contact, noslip, reseeded = doc["variants"]
     assert contact["surrogate"] == base["surrogate"] and noslip["pybullet"] == base["pybullet"]
+    assert reseeded["pybullet"] == base["pybullet"] and reseeded["noise_offset"]["surrogate"] == 1000
+    assert doc["rows"][0]["self_surrogate"] == 100.0 and doc["rows"][0]["self_pybullet"] == 100.0
+    assert doc["rows"][1]["self_surrogate"] == 100.0  # the surrogate side is shared with the baseline
     assert contact["bullet_options"] == {"criterion": "contact"}
     assert noslip["surrogate_dynamics_config"]["slip_std"] == 0.0
     assert {"surrogate_hit", "pybullet_hit"} <= set(base["records"][0])
