@@ -35,6 +35,7 @@ COMMANDS = {
     "python benchmarks/wrapper_throughput.py": "benchmarks.wrapper_throughput:WrapperThroughputConfig",
     "python scripts/ship_checkpoint.py": "scripts/ship_checkpoint.py:ShipConfig",
     "python scripts/plot_learning_curves.py": "scripts/plot_learning_curves.py:PlotCurvesConfig",
+    "python scripts/average_checkpoints.py": "scripts/average_checkpoints.py:AverageConfig",
 }
 CONFIGS = list(COMMANDS.values())
 POSITIONAL = {"checkpoint", "policies", "run", "dest", "folders"}  # fields given without a flag

@@ -186,6 +186,18 @@ def test_ship_a_selected_checkpoint_with_its_lineage(tmp_path):
         ship(warm, tmp_path / "ship2", update=99)
     newest = ship(warm, tmp_path / "ship3")
     assert checkpoint.load(newest).meta["update"] == 3 and "went on" not in (newest / "TRAINING.md").read_text()
+    # the weight average of the run's tail: the mean of the three checkpoints' parameters, loadable
+    from average_checkpoints import main as avg_main
+    assert avg_main([str(warm), str(tmp_path / "avg"), "--last", "3"]) == 0
+    avg = checkpoint.load(tmp_path / "avg")
+    srcs = [checkpoint.load(warm / "checkpoints" / f"step_00000000{u}").params for u in (1, 2, 3)]
+    assert [a["update"] for a in avg.meta["averaged_from"]] == [1, 2, 3] and avg.meta["update"] == 3
+    for x, *ys in zip(jax.tree.leaves(avg.params), *[jax.tree.leaves(p) for p in srcs]):
+        np.testing.assert_allclose(x, np.mean(ys, 0), rtol=1e-6, atol=1e-7)
+    assert not np.array_equal(jax.tree.leaves(avg.params)[0], jax.tree.leaves(srcs[-1])[0])
+    with pytest.raises(SystemExit, match="--last 9 asks for more"):
+        avg_main([str(warm), str(tmp_path / "avg2"), "--last", "9"])
+    assert avg_main([str(tmp_path / "nowhere"), str(tmp_path / "avg3")]) == 2
 
 
 # -- issue 16: a run folder holds one run; nothing lost, nothing silent --------------------------

@@ -1,0 +1,82 @@
+"""Average the policy parameters of a run's last K checkpoints into one checkpoint (a uniform
+weight average of a training tail, "SWA"), which ``lstp_jax.evaluate`` and ``python -m export``
+load like any other.
+
+    python scripts/average_checkpoints.py RUN DEST [--last 5]
+
+All K checkpoints must come from one run (the same network, one lineage); the result is written
+as ``DEST/checkpoints/step_<newest update>`` with the newest checkpoint's metadata plus
+``averaged_from`` (the updates and parameter digests that went in). No runner state is written:
+an average is for evaluation and shipping, not for ``--resume``.
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated
+
+import jax
+import numpy as np
+import tyro
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from lstp_jax import checkpoint  # noqa: E402
+from lstp_jax.cli import parse  # noqa: E402
+
+
+def tail_checkpoints(run: str | Path, last: int) -> list[Path]:
+    """The newest ``last`` checkpoint folders of ``run``, oldest first."""
+    steps = sorted((Path(run) / "checkpoints").glob(f"{checkpoint.STEP_PREFIX}_*"))
+    steps = [s for s in steps if checkpoint.is_checkpoint(s)]
+    if len(steps) < last:
+        raise SystemExit(f"error: {run} has {len(steps)} checkpoint(s); --last {last} asks for more")
+    return steps[-last:]
+
+
+def average(run: str | Path, dest: str | Path, last: int = 5) -> Path:
+    """Write the uniform average of the last ``last`` checkpoints of ``run`` to ``dest``."""
+    if last < 1:
+        raise SystemExit(f"error: --last {last} is invalid; allowed: >= 1")
+    cks = tail_checkpoints(run, last)
+    loaded = [checkpoint.load(c) for c in cks]
+    structs = {jax.tree.structure(p.params) for p in loaded}
+    if len(structs) != 1 or len({p.policy for p in loaded}) != 1:
+        raise SystemExit(f"error: the checkpoints of {run} do not share one network; cannot average")
+    avg = jax.tree.map(lambda *xs: (np.mean(np.stack([np.asarray(x, np.float64) for x in xs]), 0)
+                                    .astype(np.asarray(xs[0]).dtype)), *[p.params for p in loaded])
+    meta = dict(loaded[-1].meta)
+    meta.pop("params_sha256", None)
+    meta.pop("runner_sha256", None)
+    meta["averaged_from"] = [{"checkpoint": str(c), "update": int(p.meta.get("update", -1)),
+                              "params_sha256": p.meta.get("params_sha256")} for c, p in zip(cks, loaded)]
+    update = int(loaded[-1].meta.get("update", len(cks)))
+    return checkpoint.save(dest, update, avg, None, meta, keep=0)
+
+
+@dataclass(frozen=True)
+class AverageConfig:
+    """``python scripts/average_checkpoints.py RUN DEST``."""
+
+    run: Annotated[str, tyro.conf.Positional]
+    """run folder whose newest checkpoints are averaged"""
+    dest: Annotated[str, tyro.conf.Positional]
+    """folder to write the averaged checkpoint into (as DEST/checkpoints/step_N)"""
+    last: int = 5
+    """how many of the newest checkpoints go into the average"""
+
+
+def main(argv=None) -> int:
+    args = parse(AverageConfig, argv, prog="python scripts/average_checkpoints.py",
+                 description=__doc__.split("\n\n")[0])
+    if not Path(args.run).is_dir():
+        print(f"error: run folder {args.run!r} does not exist", file=sys.stderr)
+        return 2
+    path = average(args.run, args.dest, args.last)
+    print(f"wrote {path} (average of the last {args.last} checkpoints of {args.run})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
