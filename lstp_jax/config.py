@@ -110,16 +110,25 @@ class RewardConfig:
     the goal pays; d in m, psi in rad, d unclipped) or on m = d alone"""
     proximity_coef: float = 0.03
     proximity_distance: float = 1.0  # m, the proximity term applies below this min scan
+    pass_coef: float = 0.0
+    """right-hand passing norm (not in the paper; 0 = off): -pass_coef per step for each other robot
+    within ``pass_distance`` ahead that closes in and would pass on the robot's right (the side of
+    its closest-approach point at the current velocities). Every robot keeping the others on its
+    left is a convention that a symmetric meeting (the circle swap) cannot find by itself
+    (``reward.passing_penalty``; docs/training-log.md, attempt 17)"""
+    pass_distance: float = 2.0  # m, centre to centre, the reach of the passing norm
 
 
 REWARD_CALIBRATIONS: dict[str, dict] = {
     "paper": {},
     "calibrated": {"r_collision": -10.0},
+    "calibrated-rh": {"r_collision": -10.0, "pass_coef": 0.05},
 }
 """Named reward calibrations: ``RewardConfig`` overrides on top of the paper's constants (SPEC §5).
 ``calibrated`` prices a collision at -10 (paper -2): with the HS and proximity terms costing
 ~0.05-0.1 per step near clutter, -2 made crashing out of a pocket cheaper than driving on
-(docs/training-log.md; issue "Training that holds", hypothesis 1)."""
+(docs/training-log.md; issue "Training that holds", hypothesis 1). ``calibrated-rh`` adds the
+right-hand passing norm (``RewardConfig.pass_coef``)."""
 
 
 @dataclass(frozen=True)
@@ -290,6 +299,8 @@ class Config:
         nonneg(rw.hs_coef, "reward.hs_coef")
         nonneg(rw.proximity_coef, "reward.proximity_coef")
         nonneg(rw.proximity_distance, "reward.proximity_distance")
+        nonneg(rw.pass_coef, "reward.pass_coef")
+        pos(rw.pass_distance, "reward.pass_distance")
         need(isinstance(rp.buffer_len, int) and rp.buffer_len >= 1, "replay.buffer_len", rp.buffer_len,
              "an integer >= 1")
         need(isinstance(rp.max_collisions, int) and rp.max_collisions >= 0, "replay.max_collisions",

@@ -415,6 +415,10 @@ class NavEnv:
         heading_prev = sensor.goal_features(state.pos, state.yaw, state.goal, cfg.lidar.goal_clip)[..., 1]
         measure_prev = reward_mod.goal_measure(state.dist, heading_prev, rw)
         r = reward_mod.reward(measure_prev, mid.measure, z, mid.cmd[:, 1], arrived, collided, cfg.lidar, rw)
+        if rw.pass_coef > 0:  # the optional right-hand passing norm (not on the arrival / collision steps)
+            v_world = world_velocity(mid.vel, jnp.zeros_like(yaw), yaw)
+            norm = reward_mod.passing_penalty(pos, yaw, v_world, rw)
+            r = r + jnp.where(arrived | collided, 0.0, norm)
         r = jnp.where(active, r, 0.0)
         dist_next = jnp.linalg.norm(goal - pos, axis=-1)
 

@@ -1,4 +1,5 @@
-"""Goal, heading-stability (HS) and conventional obstacle rewards (SPEC §5)."""
+"""Goal, heading-stability (HS) and conventional obstacle rewards (SPEC §5), and the optional
+right-hand passing norm (not in the paper; off by default)."""
 from __future__ import annotations
 
 import jax
@@ -57,3 +58,27 @@ def reward(dist_prev: jax.Array, dist_now: jax.Array, z: jax.Array, w_cmd: jax.A
     r_g = rw.w_goal * (dist_prev - dist_now)
     r_c = jnp.where(collided, rw.r_collision, obstacle_reward(z, w_cmd, lidar, rw))
     return jnp.where(arrived, rw.r_arrival, r_g + r_c)
+
+
+def passing_penalty(pos: jax.Array, yaw: jax.Array, vel_world: jax.Array, rw: RewardConfig,
+                    mask: jax.Array | None = None) -> jax.Array:
+    """The right-hand passing norm: -pass_coef for each other robot j that is within
+    ``pass_distance`` of robot i, ahead of it (positive along i's heading), closing in, and whose
+    closest-approach point at the current velocities lies on i's right. pos (A, 2), yaw (A,),
+    vel_world (A, 2) world-frame velocities; ``mask`` (A,) robots that count as others (default
+    all). Returns (A,) <= 0; 0 when ``pass_coef`` is 0."""
+    a = pos.shape[0]
+    p = pos[None, :, :] - pos[:, None, :]  # (i, j): j relative to i
+    u = vel_world[None, :, :] - vel_world[:, None, :]  # j's velocity relative to i
+    head = jnp.stack([jnp.cos(yaw), jnp.sin(yaw)], -1)[:, None, :]
+    pu = jnp.sum(p * u, -1)
+    uu = jnp.sum(u * u, -1)
+    miss = p - (pu / jnp.maximum(uu, 1e-12))[..., None] * u  # j relative to i at the closest approach
+    right = head[..., 0] * miss[..., 1] - head[..., 1] * miss[..., 0] < 0.0
+    ahead = jnp.sum(p * head, -1) > 0.0
+    near = jnp.sum(p * p, -1) < rw.pass_distance ** 2
+    other = ~jnp.eye(a, dtype=bool)
+    if mask is not None:
+        other = other & mask[None, :]
+    count = jnp.sum(other & near & ahead & (pu < 0.0) & (uu > 1e-12) & right, axis=-1)
+    return -rw.pass_coef * count.astype(jnp.float32)

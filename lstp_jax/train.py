@@ -76,9 +76,10 @@ class TrainConfig:
     """parallel environments in multi-agent stages (x agents each)"""
     reward: Literal["hs", "conventional"] = "hs"
     """obstacle reward: heading-stability (HS) or conventional (proximity only)"""
-    reward_calibration: Literal["paper", "calibrated"] = "paper"
+    reward_calibration: Literal["paper", "calibrated", "calibrated-rh"] = "paper"
     """paper: the reward constants of SPEC §5; calibrated: ``config.REWARD_CALIBRATIONS["calibrated"]``
-    on top of them (a collision priced at -10 instead of -2)"""
+    on top of them (a collision priced at -10 instead of -2); calibrated-rh: the same plus the
+    right-hand passing norm (``RewardConfig.pass_coef`` 0.05)"""
     curriculum_signal: Literal["episodes", "trials"] = "episodes"
     """what the rolling success rate counts. episodes: arrivals / (arrivals + collisions), each
     local-replay restore counted as a failure; trials: whole agent-trials, a clean arrival (no

@@ -123,3 +123,81 @@ def test_goal_arrival_collision(cfg):
     collided = jnp.array([False, True, False])
     r = np.asarray(R.reward(prev, now, z, jnp.zeros(3), arrived, collided, cfg.lidar, cfg.reward))
     np.testing.assert_allclose(r, [3.5 * 0.1, 3.5 * -0.05 - 2.0, 2.0], atol=1e-6)
+
+
+# -- the right-hand passing norm (RewardConfig.pass_coef; off in the paper's constants) -----------
+
+def _rw(coef=0.05, dist=2.0):
+    return preset("multi-10").override(reward={"pass_coef": coef, "pass_distance": dist}).reward
+
+
+def test_passing_norm_closed_form_cases():
+    """Robot 0 at the origin heading +x at 1 m/s; robot 1 1.5 m ahead, oncoming at 1 m/s with a
+    lateral offset: passing on 0's right (offset -0.3 m) costs pass_coef, on its left nothing; so
+    do a robot behind, one moving away, one out of reach, a zero coefficient and a masked robot."""
+    rw = _rw()
+    yaw = jnp.array([0.0, math.pi])
+    vel = jnp.array([[1.0, 0.0], [-1.0, 0.0]])
+    pen = lambda p1, v=vel, y=yaw, r=rw, **kw: np.asarray(R.passing_penalty(jnp.array([[0.0, 0.0], p1]), y, v, r, **kw))
+    np.testing.assert_allclose(pen([1.5, -0.3]), [-0.05, -0.05])  # each passes the other on its right
+    np.testing.assert_allclose(pen([1.5, 0.3]), [0.0, 0.0])  # each keeps the other on its left
+    assert pen([-1.5, -0.3], v=jnp.array([[1.0, 0.0], [2.0, 0.0]]))[0] == 0.0  # behind, and pulling away
+    assert pen([1.5, -0.3], v=jnp.array([[1.0, 0.0], [1.5, 0.0]]))[0] == 0.0  # ahead but moving away
+    assert pen([2.5, -0.3])[0] == 0.0  # out of reach (2 m)
+    assert pen([2.5, -0.3], r=_rw(dist=3.0))[0] == -0.05
+    assert pen([1.5, -0.3], r=_rw(coef=0.0))[0] == 0.0
+    assert pen([1.5, -0.3], mask=jnp.array([True, False]))[0] == 0.0
+    # a robot standing still ahead and to the right, approached head on: passed on the right
+    assert pen([1.0, -0.4], v=jnp.array([[1.0, 0.0], [0.0, 0.0]]))[0] == -0.05
+    assert pen([1.0, 0.4], v=jnp.array([[1.0, 0.0], [0.0, 0.0]]))[0] == 0.0
+
+
+def test_passing_norm_against_a_brute_force_rollout():
+    """Random pairs: the side of the closest approach found by stepping the relative motion on a
+    fine time grid agrees with the closed form wherever the approach is not a near miss of 0."""
+    rng = np.random.default_rng(11)
+    rw = _rw(dist=3.0)
+    agree = checked = 0
+    for _ in range(400):
+        pos = rng.uniform(-1.5, 1.5, (2, 2))
+        yaw = rng.uniform(-math.pi, math.pi, 2)
+        vel = rng.uniform(-1.0, 1.0, (2, 2))
+        got = float(R.passing_penalty(jnp.asarray(pos, jnp.float32), jnp.asarray(yaw, jnp.float32),
+                                      jnp.asarray(vel, jnp.float32), rw)[0])
+        p, u = pos[1] - pos[0], vel[1] - vel[0]
+        head = np.array([math.cos(yaw[0]), math.sin(yaw[0])])
+        t = np.linspace(0.0, 50.0, 200001)
+        track = p[None] + t[:, None] * u[None]
+        k = np.argmin(np.sum(track ** 2, -1))
+        miss = track[k]
+        side = head[0] * miss[1] - head[1] * miss[0]
+        closing = k > 0  # the distance first shrinks
+        want = -0.05 if (np.dot(p, p) < 9.0 and np.dot(p, head) > 0 and closing and side < 0) else 0.0
+        if abs(side) < 1e-3 or abs(np.dot(p, head)) < 1e-6:
+            continue
+        checked += 1
+        agree += math.isclose(got, want, abs_tol=1e-7)
+    assert checked > 300 and agree == checked
+
+
+def test_passing_norm_is_off_by_default_and_enters_the_env_reward():
+    """The paper's constants leave the env's reward untouched; with pass_coef the step reward of two
+    robots meeting head on, offset to each other's right, is lower by exactly pass_coef each."""
+    import jax
+    from lstp_jax.env import NavEnv
+    from lstp_jax.scenario import scene_from_dict
+    assert preset("multi-10").reward.pass_coef == 0.0
+    d = {"arena": [8, 8], "obstacles": [],
+         "agents": [{"x": -0.75, "y": 0.15, "yaw": 0.0, "goal": [3.0, 0.15]},
+                    {"x": 0.75, "y": -0.15, "yaw": math.pi, "goal": [-3.0, -0.15]}]}
+    rewards = []
+    for coef in (0.0, 0.05):
+        cfg = preset("multi-10").override(reward={"pass_coef": coef}).without_noise()
+        env = NavEnv(cfg, scene_from_dict(d, cfg))
+        state, _ = env.reset(jax.random.PRNGKey(0))
+        r = None
+        for t in range(3):  # drive both straight at full speed: they close in, each to the other's right
+            state, _, r, _, info = env.step_command(jax.random.PRNGKey(t), state, jnp.array([[1.0, 0.0], [1.0, 0.0]]))
+            assert not bool(info["collided"].any())
+        rewards.append(np.asarray(r))
+    np.testing.assert_allclose(rewards[1] - rewards[0], [-0.05, -0.05], atol=1e-6)
