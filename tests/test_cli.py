@@ -36,6 +36,7 @@ COMMANDS = {
     "python scripts/ship_checkpoint.py": "scripts/ship_checkpoint.py:ShipConfig",
     "python scripts/plot_learning_curves.py": "scripts/plot_learning_curves.py:PlotCurvesConfig",
     "python scripts/average_checkpoints.py": "scripts/average_checkpoints.py:AverageConfig",
+    "python scripts/passing_side.py": "scripts/passing_side.py:PassingSideConfig",
 }
 CONFIGS = list(COMMANDS.values())
 POSITIONAL = {"checkpoint", "policies", "run", "dest", "folders"}  # fields given without a flag

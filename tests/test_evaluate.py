@@ -7,6 +7,7 @@ chunk), so the CLI reuses the API's jitted functions (in-process ``main``).
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -214,3 +215,18 @@ def test_shipped_outcomes_unchanged_and_hits_paired():
             other = by[(e, x["hit"]["index"])]
             assert other["hit"]["kind"] == "robot" and other["hit"]["index"] == i and other["steps"] == x["steps"]
     assert r["collision_kinds"]["robot"] + r["collision_kinds"]["obstacle"] + r["collision_kinds"]["wall"] == 10
+
+
+def test_passing_side_offsets_closed_form(capsys):
+    """scripts/passing_side.py: a robot crossing from (5, 0) to (-5, 0) through (0, -1) passes 1 m to
+    its left, one through (0, 0.5) 0.5 m to its right; a missing checkpoint exits 2."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from passing_side import lateral_offsets, main
+    t = np.linspace(0.0, 1.0, 101)[:, None]
+    bump = np.sin(np.pi * t)
+    a = np.concatenate([5 - 10 * t, -1.0 * bump], -1)
+    b = np.concatenate([5 - 10 * t, 0.5 * bump], -1)
+    paths = np.stack([a, b], 1)  # (T, A, 2)
+    starts, goals = np.array([[5.0, 0.0], [5.0, 0.0]]), np.array([[-5.0, 0.0], [-5.0, 0.0]])
+    np.testing.assert_allclose(lateral_offsets(paths, starts, goals), [1.0, -0.5], atol=1e-9)
+    assert main(["nowhere/ckpt"]) == 2 and "do not exist" in capsys.readouterr().err
