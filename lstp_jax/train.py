@@ -80,6 +80,9 @@ class TrainConfig:
     """paper: the reward constants of SPEC §5; calibrated: ``config.REWARD_CALIBRATIONS["calibrated"]``
     on top of them (a collision priced at -10 instead of -2); calibrated-rh: the same plus the
     right-hand passing norm (``RewardConfig.pass_coef`` 0.05)"""
+    pass_coef: Optional[float] = None
+    """the right-hand passing norm's weight per step (``RewardConfig.pass_coef``); None: the reward
+    calibration's (0 except ``calibrated-rh``)"""
     curriculum_signal: Literal["episodes", "trials"] = "episodes"
     """what the rolling success rate counts. episodes: arrivals / (arrivals + collisions), each
     local-replay restore counted as a failure; trials: whole agent-trials, a clean arrival (no
@@ -167,6 +170,8 @@ class TrainConfig:
         need(math.isfinite(self.init_log_std) and -5.0 <= self.init_log_std <= 2.0, "init_log_std",
              self.init_log_std, "[-5, 2]")
         need(self.devices >= 0, "devices", self.devices, ">= 0")
+        need(self.pass_coef is None or (isinstance(self.pass_coef, (int, float)) and self.pass_coef >= 0),
+             "pass_coef", self.pass_coef, "None or >= 0")
         need(self.reward_calibration in REWARD_CALIBRATIONS, "reward_calibration", self.reward_calibration,
              ", ".join(REWARD_CALIBRATIONS))
         self.ppo.validate()
@@ -177,6 +182,8 @@ class TrainConfig:
         world = {} if self.num_obstacles < 0 else {"num_obstacles": self.num_obstacles}
         base = preset(stage)
         reward = {"obstacle_reward": self.reward, **REWARD_CALIBRATIONS[self.reward_calibration]}
+        if self.pass_coef is not None:
+            reward["pass_coef"] = self.pass_coef
         if self.step_reward_hz > 0:
             k = self.step_reward_hz / self.control_hz
             reward.update(hs_coef=base.reward.hs_coef * k, proximity_coef=base.reward.proximity_coef * k)

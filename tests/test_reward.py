@@ -201,3 +201,19 @@ def test_passing_norm_is_off_by_default_and_enters_the_env_reward():
             assert not bool(info["collided"].any())
         rewards.append(np.asarray(r))
     np.testing.assert_allclose(rewards[1] - rewards[0], [-0.05, -0.05], atol=1e-6)
+
+
+def test_reward_calibrations_and_the_pass_coef_flag():
+    """``--reward-calibration`` and ``--pass-coef`` reach the stage configs: paper = SPEC §5
+    (no norm), calibrated = collision -10, calibrated-rh = that + the norm at 0.05, --pass-coef
+    overrides the norm's weight in any calibration; a negative weight is refused."""
+    import dataclasses
+    from lstp_jax.train import TrainConfig
+    rw = lambda **kw: dataclasses.replace(TrainConfig(), **kw).validate().env_config("multi-10").reward
+    assert (rw().r_collision, rw().pass_coef) == (-2.0, 0.0)
+    assert (rw(reward_calibration="calibrated").r_collision, rw(reward_calibration="calibrated").pass_coef) == (-10.0, 0.0)
+    assert rw(reward_calibration="calibrated-rh").pass_coef == 0.05
+    assert rw(reward_calibration="calibrated-rh", pass_coef=0.2).pass_coef == 0.2
+    assert rw(pass_coef=0.1).pass_coef == 0.1 and rw(pass_coef=0.1).r_collision == -2.0
+    with pytest.raises(ValueError, match="pass_coef"):
+        rw(pass_coef=-1.0)
