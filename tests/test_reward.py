@@ -215,5 +215,5 @@ def test_reward_calibrations_and_the_pass_coef_flag():
     assert rw(reward_calibration="calibrated-rh").pass_coef == 0.05
     assert rw(reward_calibration="calibrated-rh", pass_coef=0.2).pass_coef == 0.2
     assert rw(pass_coef=0.1).pass_coef == 0.1 and rw(pass_coef=0.1).r_collision == -2.0
-    with pytest.raises(ValueError, match="pass_coef"):
+    with pytest.raises(ValueError, match="--pass-coef"):
         rw(pass_coef=-1.0)
