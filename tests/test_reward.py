@@ -181,26 +181,24 @@ def test_passing_norm_against_a_brute_force_rollout():
 
 
 def test_passing_norm_is_off_by_default_and_enters_the_env_reward():
-    """The paper's constants leave the env's reward untouched; with pass_coef the step reward of two
-    robots meeting head on, offset to each other's right, is lower by exactly pass_coef each."""
+    """The paper's constants have no norm. In the env with pass_coef, two pairs of robots meet head
+    on far apart: one pair offset to each other's right, its mirror image to each other's left.
+    Every other reward term is mirror-symmetric, so the first pair's step rewards are lower by
+    exactly pass_coef each."""
     import jax
     from lstp_jax.env import NavEnv
     from lstp_jax.scenario import scene_from_dict
     assert preset("multi-10").reward.pass_coef == 0.0
-    d = {"arena": [8, 8], "obstacles": [],
-         "agents": [{"x": -0.75, "y": 0.15, "yaw": 0.0, "goal": [3.0, 0.15]},
-                    {"x": 0.75, "y": -0.15, "yaw": math.pi, "goal": [-3.0, -0.15]}]}
-    rewards = []
-    for coef in (0.0, 0.05):
-        cfg = preset("multi-10").override(reward={"pass_coef": coef}).without_noise()
-        env = NavEnv(cfg, scene_from_dict(d, cfg))
-        state, _ = env.reset(jax.random.PRNGKey(0))
-        r = None
-        for t in range(3):  # drive both straight at full speed: they close in, each to the other's right
-            state, _, r, _, info = env.step_command(jax.random.PRNGKey(t), state, jnp.array([[1.0, 0.0], [1.0, 0.0]]))
-            assert not bool(info["collided"].any())
-        rewards.append(np.asarray(r))
-    np.testing.assert_allclose(rewards[1] - rewards[0], [-0.05, -0.05], atol=1e-6)
+    pair = lambda y, s: [{"x": -0.75, "y": y + 0.15 * s, "yaw": 0.0, "goal": [4.0, y + 0.15 * s]},
+                         {"x": 0.75, "y": y - 0.15 * s, "yaw": math.pi, "goal": [-4.0, y - 0.15 * s]}]
+    d = {"arena": [10, 10], "obstacles": [], "agents": pair(3.0, 1) + pair(-3.0, -1)}  # 6 m apart: out of range
+    cfg = preset("multi-10").override(reward={"pass_coef": 0.05}).without_noise()
+    env = NavEnv(cfg, scene_from_dict(d, cfg))
+    state, _ = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    state, _, r, _, info = jax.jit(env.step_command)(jax.random.PRNGKey(1), state, jnp.ones((4, 2)) * jnp.array([1.0, 0.0]))
+    assert not bool(info["collided"].any()) and np.all(np.asarray(state.vel)[:, 0] > 0)
+    r = np.asarray(r)
+    np.testing.assert_allclose(r[:2] - r[2:], [-0.05, -0.05], atol=1e-5)
 
 
 def test_reward_calibrations_and_the_pass_coef_flag():
