@@ -187,7 +187,9 @@ def test_a_save_that_dies_half_way_leaves_the_previous_checkpoint_latest(tmp_pat
     monkeypatch.undo()
     # the other items' writers were still running when the metadata raised: save joined them, so no
     # thread it started outlives it (they re-created the partial folder after a clean-up in CI before)
-    assert [t.name for t in threading.enumerate() if t not in before and not t.daemon] == []
+    # (asyncio's default-executor workers, "asyncio_N", idle until the interpreter exits; CI saw one)
+    assert [t.name for t in threading.enumerate()
+            if t not in before and not t.daemon and not t.name.startswith("asyncio_")] == []
     assert not (run / "checkpoints" / "step_000000002").exists()
     partial = [p for p in (run / "checkpoints").iterdir() if p.name.startswith("step_000000002.orbax-checkpoint-tmp")]
     assert len(partial) == 1 and any(p.name.startswith("params") for p in partial[0].iterdir())
