@@ -274,27 +274,33 @@ def is_checkpoint(path: str | Path) -> bool:
     return meta_file(path).is_file()
 
 
-def latest(path: str | Path) -> Path:
-    """The newest complete checkpoint folder of a run folder (or ``path`` itself): the
-    CheckpointManager's newest step that holds its metadata (a step folder without one, damaged or
+def complete_checkpoints(run: str | Path) -> list[Path]:
+    """The complete checkpoint folders of a run folder (or of its ``checkpoints/``), oldest first:
+    the CheckpointManager's steps that hold their metadata (a step folder without one, damaged or
     not written by this code, is passed over)."""
+    p = Path(run)
+    root = p / "checkpoints" if (p / "checkpoints").is_dir() else p
+    if not root.is_dir():
+        return []
+    manager = _manager(root.absolute())
+    try:
+        steps = sorted(manager.all_steps())
+    finally:
+        manager.close()
+    return [ck for ck in (root / f"{STEP_PREFIX}_{s:0{STEP_DIGITS}d}" for s in steps) if is_checkpoint(ck)]
+
+
+def latest(path: str | Path) -> Path:
+    """The newest complete checkpoint folder of a run folder (``complete_checkpoints``), or
+    ``path`` itself when it is one checkpoint folder."""
     p = Path(path)
     if not p.exists():
         raise CheckpointError(f"checkpoint path {str(p)!r} does not exist")
     if is_checkpoint(p):
         return p
-    root = p / "checkpoints" if (p / "checkpoints").is_dir() else p
-    steps = []
-    if root.is_dir():
-        manager = _manager(root.absolute())
-        try:
-            steps = sorted(manager.all_steps(), reverse=True)
-        finally:
-            manager.close()
-    for step in steps:
-        ck = root / f"{STEP_PREFIX}_{step:0{STEP_DIGITS}d}"
-        if is_checkpoint(ck):
-            return ck
+    found = complete_checkpoints(p)
+    if found:
+        return found[-1]
     raise CheckpointError(f"no complete checkpoint under {str(p)!r} (expected a run folder with "
                           f"checkpoints/step_* or a checkpoint folder)")
 

@@ -28,8 +28,7 @@ from lstp_jax.cli import parse  # noqa: E402
 
 def tail_checkpoints(run: str | Path, last: int) -> list[Path]:
     """The newest ``last`` checkpoint folders of ``run``, oldest first."""
-    steps = sorted((Path(run) / "checkpoints").glob(f"{checkpoint.STEP_PREFIX}_*"))
-    steps = [s for s in steps if checkpoint.is_checkpoint(s)]
+    steps = checkpoint.complete_checkpoints(run)
     if len(steps) < last:
         raise SystemExit(f"error: {run} has {len(steps)} checkpoint(s); --last {last} asks for more")
     return steps[-last:]

@@ -21,7 +21,9 @@ import tyro
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lstp_jax.cli import parse  # noqa: E402
+from lstp_jax.config import preset  # noqa: E402
 from lstp_jax.evaluate import evaluate_policy  # noqa: E402
+from lstp_jax.protocols import get_protocol  # noqa: E402
 
 
 def lateral_offsets(paths: np.ndarray, starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
@@ -34,10 +36,10 @@ def lateral_offsets(paths: np.ndarray, starts: np.ndarray, goals: np.ndarray) ->
 
 
 def passing_side(ckpt: str, protocol: str = "table2-orig", episodes: int = 8, seed: int = 3) -> dict:
+    layout = preset(get_protocol(protocol).preset).world.layout  # checked before any evaluation
+    if layout != "circle":
+        raise SystemExit(f"error: protocol {protocol!r} is not a circle swap (layout {layout!r})")
     r = evaluate_policy(ckpt, protocol, episodes, seed, trajectories=episodes)
-    if r["env_config"]["world"]["layout"] != "circle":
-        raise SystemExit(f"error: protocol {protocol!r} is not a circle swap (layout "
-                         f"{r['env_config']['world']['layout']!r})")
     off = np.concatenate([lateral_offsets(np.asarray(t["path"]), np.asarray(t["scene"].start_pos),
                                           np.asarray(t["scene"].goal)) for t in r["trajectories"]])
     return {"checkpoint": ckpt, "SR": r["SR"], "trials": int(off.size), "left_share": float((off > 0).mean()),

@@ -221,7 +221,7 @@ def test_passing_side_offsets_closed_form(capsys):
     """scripts/passing_side.py: a robot crossing from (5, 0) to (-5, 0) through (0, -1) passes 1 m to
     its left, one through (0, 0.5) 0.5 m to its right; a missing checkpoint exits 2."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-    from passing_side import lateral_offsets, main
+    from passing_side import lateral_offsets, main, passing_side
     t = np.linspace(0.0, 1.0, 101)[:, None]
     bump = np.sin(np.pi * t)
     a = np.concatenate([5 - 10 * t, -1.0 * bump], -1)
@@ -230,3 +230,5 @@ def test_passing_side_offsets_closed_form(capsys):
     starts, goals = np.array([[5.0, 0.0], [5.0, 0.0]]), np.array([[-5.0, 0.0], [-5.0, 0.0]])
     np.testing.assert_allclose(lateral_offsets(paths, starts, goals), [1.0, -0.5], atol=1e-9)
     assert main(["nowhere/ckpt"]) == 2 and "do not exist" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="not a circle swap"):  # refused before any evaluation
+        passing_side("nowhere/ckpt", "table1")
