@@ -5,6 +5,8 @@ Flags start from a named recipe (``RECIPES``, ``--recipe NAME``; flags given ove
 * ``demo`` (used when ``--recipe`` is not given): a short CPU training of LSTP-Net on
   ``single-5`` at a 15 Hz control rate that visibly learns, into ``runs/default``;
 * ``lstp-nav``: LSTP-Net from scratch through the curriculum (docs/training-log.md);
+* ``lstp-nav-dagger``: ``lstp-nav`` after a warm start that clones the planner expert with
+  behaviour cloning + DAgger (``--warm-start dagger``, ``lstp_jax.imitation``) into OUT/imitation;
 * ``spec``: every field at its ``TrainConfig`` default, the spec's (60 Hz, 2500-step episodes).
 
 So ``python -m lstp_jax.train --seed 1`` is the demo with another seed, not a silent switch to
@@ -109,8 +111,8 @@ class TrainConfig:
     out: str = "runs/default"
     """run folder (config, metrics.csv, tb/, checkpoints/)"""
     recipe: Optional[str] = None
-    """the named recipe the other flags start from (``RECIPES``: demo, spec, lstp-nav; the command
-    line uses demo when it is not given)"""
+    """the named recipe the other flags start from (``RECIPES``: demo, spec, lstp-nav,
+    lstp-nav-dagger; the command line uses demo when it is not given)"""
     resume: Optional[str] = None
     """continue the run in this folder after a stop (same steps, optimiser, stage and RNG)"""
     overwrite: bool = False
@@ -136,6 +138,18 @@ class TrainConfig:
     """warm start: begin from the policy parameters of this checkpoint (run folder or checkpoint
     folder; same --policy and network size), with a fresh optimiser (then --init-log-std, if not 0,
     is applied on top)"""
+    warm_start: Literal["none", "dagger"] = "none"
+    """``dagger``: before PPO, clone the planner expert into OUT/imitation with behaviour cloning +
+    DAgger (``lstp_jax.imitation`` on the single-robot stages of --stages, at this run's policy,
+    network size, control rate and seed) and start PPO from it as --init-params would (recipe
+    ``lstp-nav-dagger``, docs/training-log.md attempt 18); ``none``: PPO from the random
+    initialisation (SPEC) or from --init-params"""
+    dagger_iterations: int = 4
+    """DAgger iterations of the ``dagger`` warm start (``lstp_jax.imitation --iterations``)"""
+    dagger_episodes: int = 96
+    """scenes per DAgger iteration (``lstp_jax.imitation --episodes``)"""
+    dagger_updates: int = 400
+    """Adam steps per DAgger iteration (``lstp_jax.imitation --updates``)"""
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(rollout_len=64))
     """PPO settings (SPEC §8 defaults except a shorter rollout for the embedded default)"""
     devices: int = 0
@@ -174,8 +188,31 @@ class TrainConfig:
              "pass_coef", self.pass_coef, "None or >= 0")
         need(self.reward_calibration in REWARD_CALIBRATIONS, "reward_calibration", self.reward_calibration,
              ", ".join(REWARD_CALIBRATIONS))
+        need(self.warm_start in ("none", "dagger"), "warm_start", self.warm_start, "none, dagger")
+        if self.warm_start == "dagger":
+            need(not self.init_params, "init_params", self.init_params,
+                 "none with --warm-start dagger (the warm start is the cloned policy)")
+            need(bool(self.dagger_stages()), "stages", self.stages,
+                 "at least one single-robot random-world stage for --warm-start dagger")
+            for name in ("dagger_iterations", "dagger_episodes", "dagger_updates"):
+                need(getattr(self, name) >= 1, name, getattr(self, name), ">= 1")
         self.ppo.validate()
         return self
+
+    def dagger_stages(self) -> tuple[str, ...]:
+        """The stages the ``dagger`` warm start draws its scenes from: the single-robot random worlds."""
+        return tuple(s for s in self.stages if s in PRESETS and PRESETS[s].world.num_agents == 1
+                     and PRESETS[s].world.layout == "random")
+
+    def imitation_config(self, out: str | Path):
+        """The ``lstp_jax.imitation`` config of the ``dagger`` warm start, into ``out``."""
+        from .imitation import ImitationConfig
+        return ImitationConfig(out=str(out), policy=self.policy, net_hidden=self.net_hidden,
+                               stages=self.dagger_stages(), iterations=self.dagger_iterations,
+                               episodes=max(self.dagger_episodes, len(self.dagger_stages())),
+                               updates=self.dagger_updates, control_hz=self.control_hz,
+                               max_steps=self.max_steps, rollout_steps=min(400, self.max_steps), seed=self.seed,
+                               overwrite=True, no_progress=not self.progress)
 
     def env_config(self, stage: str) -> Config:
         """The environment config of one curriculum stage with this run's overrides."""
@@ -276,10 +313,19 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
             f"--out {run}: already holds a run ({', '.join(found)}); continue it with --resume {run}, "
             f"start it over with --overwrite (deletes those run files), or choose another --out")
     devices = _devices(cfg)
+    if cfg.warm_start == "dagger" and not cfg.resume:  # clone the planner expert first (init_params is None)
+        for name in found:  # --overwrite
+            shutil.rmtree(run / name) if (run / name).is_dir() else (run / name).unlink()
+        found = []
+        from .imitation import imitate
+        print(f"warm start: behaviour cloning + DAgger of the planner expert into {run / 'imitation'}", flush=True)
+        imitate(cfg.imitation_config(run / "imitation"), command=(command or "python -m lstp_jax.train") +
+                "  # its --warm-start dagger")
 
     stage_idx = cfg.stages.index(cfg.preset)
     stage = _Stage(cfg, cfg.stages[stage_idx])
-    warm = None if cfg.resume else _warm_start_policy(cfg, stage)  # read before the folder is cleared
+    warm_cfg = dataclasses.replace(cfg, init_params=str(run / "imitation")) if cfg.warm_start == "dagger" else cfg
+    warm = None if cfg.resume else _warm_start_policy(warm_cfg, stage)  # read before the folder is cleared
     for name in found:  # --overwrite
         shutil.rmtree(run / name) if (run / name).is_dir() else (run / name).unlink()
     run.mkdir(parents=True, exist_ok=True)
@@ -420,7 +466,7 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
     return run
 
 
-RUN_FILES = ("config.json", "metrics.csv", "command.txt", "curriculum.log", "checkpoints", "tb")
+RUN_FILES = ("config.json", "metrics.csv", "command.txt", "curriculum.log", "checkpoints", "tb", "imitation")
 """What ``train`` writes into a run folder (and ``--overwrite`` deletes)."""
 
 
@@ -516,10 +562,12 @@ RECIPES: dict[str, dict] = {
         total_steps=2_500_000, checkpoint_every=10, keep_checkpoints=5,
     ),
 }
+RECIPES["lstp-nav-dagger"] = dict(RECIPES["lstp-nav"], warm_start="dagger")
+"""``lstp-nav`` started from the planner expert cloned with DAgger (the issue's stronger lever, attempt 18)."""
 """Named training recipes: ``TrainConfig`` fields on top of its defaults (``--recipe NAME``).
 ``demo``: the embedded default (used when ``--recipe`` is not given); ``spec``: the
 ``TrainConfig`` defaults, i.e. the spec's; ``lstp-nav``: LSTP-Net from scratch through the
-curriculum; what each setting is for and the experiments behind it are in docs/training-log.md."""
+curriculum; ``lstp-nav-dagger``: the same after a DAgger warm start from the planner expert; what each setting is for and the experiments behind it are in docs/training-log.md."""
 
 
 def main(argv: list[str] | None = None) -> None:

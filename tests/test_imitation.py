@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
+from pathlib import Path
 from types import SimpleNamespace
 
 import jax
@@ -143,3 +145,44 @@ def test_refuses_an_existing_run_and_bad_values(run, capsys):
     with pytest.raises(SystemExit) as e:
         im.main(["--iterations", "two"])
     assert e.value.code == 2
+
+
+def test_train_dagger_warm_start_clones_then_trains_and_resumes(run, tmp_path, monkeypatch):
+    """``--warm-start dagger`` (recipe lstp-nav-dagger): train hands lstp_jax.imitation the run's
+    settings, the clone lands in OUT/imitation, PPO starts from its checkpoint, a resume does not
+    clone again, and the flag refuses --init-params. (The module's imitation run stands in for the
+    clone, so the imitation is not compiled twice.)"""
+    from lstp_jax import train
+    bc_cfg, bc_out = run
+    calls = []
+
+    def fake_imitate(cfg, command=None, progress_fn=None):
+        calls.append(cfg)
+        shutil.copytree(bc_out, cfg.out)
+        return Path(cfg.out)
+
+    monkeypatch.setattr(im, "imitate", fake_imitate)
+    out = tmp_path / "run"
+    small = dict(net_hidden=bc_cfg.net_hidden, stages=("single-5", "single-30", "multi-10"), num_envs=2,
+                 num_envs_multi=1, total_steps=16, dagger_iterations=3, dagger_episodes=5, dagger_updates=7,
+                 ppo=train.PPOConfig(rollout_len=8, minibatches=2, epochs=1, ent_coef=0.0),
+                 out=str(out), seed=4, progress=False, tensorboard=False)
+    tc = dataclasses.replace(train.TrainConfig(), **{**train.RECIPES["lstp-nav-dagger"], **small})
+    assert tc.warm_start == "dagger" and tc.dagger_stages() == ("single-5", "single-30")
+    train.train(tc)
+    (got,) = calls
+    assert got.out == str(out / "imitation") and got.stages == ("single-5", "single-30") and got.seed == 4
+    assert (got.iterations, got.episodes, got.updates) == (3, 5, 7) and got.net_hidden == bc_cfg.net_hidden
+    assert got.control_hz == tc.control_hz == 15.0 and got.max_steps == tc.max_steps and got.policy == "lstp"
+    cloned = ckpt_mod.latest(out / "imitation")
+    assert f"warm start from {cloned}" in (out / "curriculum.log").read_text()
+    saved = json.loads((out / "config.json").read_text())["train"]
+    assert saved["warm_start"] == "dagger" and saved["init_params"] is None
+    train.train(dataclasses.replace(tc, resume=str(out), total_steps=32))
+    assert ckpt_mod.read_meta(ckpt_mod.latest(out))["agent_steps"] == 32 and len(calls) == 1  # not cloned again
+    with pytest.raises(train.RunExistsError, match="imitation"):
+        train.train(tc)  # a fresh run into it is refused
+    with pytest.raises(ValueError, match="--init-params"):
+        dataclasses.replace(tc, init_params=str(cloned)).validate()
+    with pytest.raises(ValueError, match="single-robot"):
+        dataclasses.replace(tc, stages=("multi-10",), preset="multi-10").validate()
