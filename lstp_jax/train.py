@@ -562,12 +562,13 @@ RECIPES: dict[str, dict] = {
         total_steps=2_500_000, checkpoint_every=10, keep_checkpoints=5,
     ),
 }
-RECIPES["lstp-nav-dagger"] = dict(RECIPES["lstp-nav"], warm_start="dagger")
-"""``lstp-nav`` started from the planner expert cloned with DAgger (the issue's stronger lever, attempt 18)."""
 """Named training recipes: ``TrainConfig`` fields on top of its defaults (``--recipe NAME``).
 ``demo``: the embedded default (used when ``--recipe`` is not given); ``spec``: the
 ``TrainConfig`` defaults, i.e. the spec's; ``lstp-nav``: LSTP-Net from scratch through the
-curriculum; ``lstp-nav-dagger``: the same after a DAgger warm start from the planner expert; what each setting is for and the experiments behind it are in docs/training-log.md."""
+curriculum; ``lstp-nav-dagger``: the same after a DAgger warm start from the planner expert
+(the issue's stronger lever, attempt 18); what each setting is for and the experiments behind
+it are in docs/training-log.md."""
+RECIPES["lstp-nav-dagger"] = dict(RECIPES["lstp-nav"], warm_start="dagger")
 
 
 def main(argv: list[str] | None = None) -> None:
