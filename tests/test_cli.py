@@ -37,6 +37,7 @@ COMMANDS = {
     "python scripts/plot_learning_curves.py": "scripts/plot_learning_curves.py:PlotCurvesConfig",
     "python scripts/average_checkpoints.py": "scripts/average_checkpoints.py:AverageConfig",
     "python scripts/passing_side.py": "scripts/passing_side.py:PassingSideConfig",
+    "python scripts/ablation.py": "scripts/ablation.py:AblationConfig",
 }
 CONFIGS = list(COMMANDS.values())
 POSITIONAL = {"checkpoint", "policies", "run", "dest", "folders"}  # fields given without a flag

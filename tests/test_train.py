@@ -328,3 +328,40 @@ def test_flags_start_from_the_demo_recipe_unless_told(monkeypatch, tmp_path):
     assert rec.num_envs == 128 and rec.ppo.rollout_len == 32 and rec.ppo.lr == 3e-4 and rec.recipe == "lstp-nav"
     with pytest.raises(SystemExit):
         T.main(["--recipe", "nope"])
+
+
+def test_ablation_rows_change_one_setting_each(monkeypatch, capsys):
+    """scripts/ablation.py: every row is the recipe with exactly the setting it names changed, each
+    validates, and the table is computed against the recipe row of the same seed."""
+    import dataclasses
+    from pathlib import Path
+    sys.path.insert(0, str(os.path.join(os.path.dirname(__file__), "..", "scripts")))
+    import ablation as ab
+    cfg = ab.AblationConfig(out="runs/x", total_steps=1000, seeds=(0, 1))
+    ref = ab.row_config("recipe", cfg, 0)
+    assert ref.recipe == "lstp-nav" and ref.stages == cfg.stages and ref.total_steps == 1000
+    expect = {"constant-lr": {"ppo"}, "paper-reward": {"reward_calibration"}, "episode-signal": {"curriculum_signal"},
+              "no-stagger": {"stagger_resets"}, "16-envs": {"num_envs", "ppo"}, "log-std-0": {"init_log_std"},
+              "dagger": {"warm_start"}}
+    assert set(expect) | {"recipe"} == set(ab.ROWS)
+    for name, fields in expect.items():
+        c = ab.row_config(name, cfg, 0)
+        diff = {f.name for f in dataclasses.fields(c) if getattr(c, f.name) != getattr(ref, f.name)} - {"out"}
+        assert diff == fields, (name, diff)
+    assert ab.row_config("constant-lr", cfg, 0).ppo.kl_adaptive_lr is False and ref.ppo.kl_adaptive_lr
+    assert ab.row_config("16-envs", cfg, 1).ppo.rollout_len == 256 and ab.row_config("16-envs", cfg, 1).seed == 1
+    with pytest.raises(ValueError, match="unknown"):
+        ab.AblationConfig(rows=("nope",)).validate()
+
+    fake = {"recipe": 0.6, "paper-reward": 0.45}
+    monkeypatch.setattr(ab, "train_row", lambda tc: (Path(tc.out), 1.0))
+    monkeypatch.setattr(ab.checkpoint, "latest", lambda run: run)
+    monkeypatch.setattr(ab.checkpoint, "read_meta", lambda ck: {"agent_steps": 1000, "stage": "single-30", "wall_s": 9})
+    monkeypatch.setattr(ab, "final_trial_sr", lambda run: 0.5)
+    import lstp_jax.evaluate as ev_mod
+    monkeypatch.setattr(ev_mod, "evaluate_policy", lambda run, *a, **k: {
+        "trials": 200, "SR": fake[Path(run).name.rsplit("-s", 1)[0]], "CR": 0.1, "TR": 0.0})
+    doc = ab.run(dataclasses.replace(cfg, rows=("paper-reward",), seeds=(0,)))
+    assert [r["row"] for r in doc["rows"]] == ["recipe", "paper-reward"]
+    assert doc["rows"][1]["dSR_points"] == pytest.approx(-15.0) and doc["rows"][0]["dSR_points"] == 0
+    assert "| paper-reward |" in ab.markdown(doc) and "-15.0" in ab.markdown(doc)
