@@ -4,9 +4,10 @@ Flags start from a named recipe (``RECIPES``, ``--recipe NAME``; flags given ove
 
 * ``demo`` (used when ``--recipe`` is not given): a short CPU training of LSTP-Net on
   ``single-5`` at a 15 Hz control rate that visibly learns, into ``runs/default``;
-* ``lstp-nav``: LSTP-Net from scratch through the curriculum (docs/training-log.md);
-* ``lstp-nav-dagger``: ``lstp-nav`` after a warm start that clones the planner expert with
-  behaviour cloning + DAgger (``--warm-start dagger``, ``lstp_jax.imitation``) into OUT/imitation;
+* ``lstp-nav``: LSTP-Net through the curriculum after a warm start that clones the planner
+  expert with behaviour cloning + DAgger (``--warm-start dagger``, ``lstp_jax.imitation``) into
+  OUT/imitation (docs/training-log.md, attempt 18);
+* ``lstp-nav-ppo``: the same curriculum with pure PPO from a random network, as the paper trains;
 * ``spec``: every field at its ``TrainConfig`` default, the spec's (60 Hz, 2500-step episodes).
 
 So ``python -m lstp_jax.train --seed 1`` is the demo with another seed, not a silent switch to
@@ -112,7 +113,7 @@ class TrainConfig:
     """run folder (config, metrics.csv, tb/, checkpoints/)"""
     recipe: Optional[str] = None
     """the named recipe the other flags start from (``RECIPES``: demo, spec, lstp-nav,
-    lstp-nav-dagger; the command line uses demo when it is not given)"""
+    lstp-nav-ppo; the command line uses demo when it is not given)"""
     resume: Optional[str] = None
     """continue the run in this folder after a stop (same steps, optimiser, stage and RNG)"""
     overwrite: bool = False
@@ -142,7 +143,7 @@ class TrainConfig:
     """``dagger``: before PPO, clone the planner expert into OUT/imitation with behaviour cloning +
     DAgger (``lstp_jax.imitation`` on the single-robot stages of --stages, at this run's policy,
     network size, control rate and seed) and start PPO from it as --init-params would (recipe
-    ``lstp-nav-dagger``, docs/training-log.md attempt 18); ``none``: PPO from the random
+    ``lstp-nav``, docs/training-log.md attempt 18); ``none``: PPO from the random
     initialisation (SPEC) or from --init-params"""
     dagger_iterations: int = 4
     """DAgger iterations of the ``dagger`` warm start (``lstp_jax.imitation --iterations``)"""
@@ -548,27 +549,28 @@ on single-5 at a 15 Hz control rate with the same 41.7 s episode limit as SPEC's
 RECIPES: dict[str, dict] = {
     "demo": DEMO,
     "spec": {},
-    "lstp-nav": dict(
+    "lstp-nav-ppo": dict(
         control_hz=15.0, max_steps=625,  # the spec's 41.7 s episode at 15 Hz (docs/training-log.md)
         # multi-10-swap: multi-10's world, half of its scenes circle swaps (attempt 15: +11.7 points on
-        # table2-orig against multi-10 at the same budget; checkpoints/lstp predates it: it ended in multi-10)
+        # table2-orig against multi-10 at the same budget)
         stages=("single-5", "single-15", "single-30", "multi-10-swap"), advance_sr=0.8, advance_window=20,
         min_stage_updates=20, max_stage_updates=150, curriculum_signal="trials",
         num_envs=128, num_envs_multi=16, stagger_resets=True,  # many scenes per update, spread re-draws
         init_log_std=-1.0, reward_calibration="calibrated",
         ppo=PPOConfig(rollout_len=32, ent_coef=0.0),  # with the KL-adaptive step size (SPEC §8)
-        # 2.5 M agent-steps: 80-105 min per run with two runs at once on the 2-core CPU (attempt 16:
-        # 470-580 agent-steps/s each), inside the 2.5 h budget of one run and its evaluation
+        # 2.5 M agent-steps: 70-105 min per run with two runs at once on the 2-core CPU (attempts 16,
+        # 18: 470-720 agent-steps/s each), inside the 2.5 h budget of one run and its evaluation
         total_steps=2_500_000, checkpoint_every=10, keep_checkpoints=5,
     ),
 }
 """Named training recipes: ``TrainConfig`` fields on top of its defaults (``--recipe NAME``).
 ``demo``: the embedded default (used when ``--recipe`` is not given); ``spec``: the
-``TrainConfig`` defaults, i.e. the spec's; ``lstp-nav``: LSTP-Net from scratch through the
-curriculum; ``lstp-nav-dagger``: the same after a DAgger warm start from the planner expert
-(the issue's stronger lever, attempt 18); what each setting is for and the experiments behind
-it are in docs/training-log.md."""
-RECIPES["lstp-nav-dagger"] = dict(RECIPES["lstp-nav"], warm_start="dagger")
+``TrainConfig`` defaults, i.e. the spec's; ``lstp-nav``: LSTP-Net through the curriculum after a
+DAgger warm start from the planner expert (attempt 18: +15.8 points on table2-orig and +6.4 on
+table1 against ``lstp-nav-ppo``, screening means of two seeds); ``lstp-nav-ppo``: the same with
+pure PPO from a random network, as the paper trains (``lstp-nav`` before attempt 18). What each
+setting is for and the experiments behind it are in docs/training-log.md."""
+RECIPES["lstp-nav"] = dict(RECIPES["lstp-nav-ppo"], warm_start="dagger")
 
 
 def main(argv: list[str] | None = None) -> None:

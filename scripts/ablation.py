@@ -1,13 +1,14 @@
-"""The ``lstp-nav`` recipe's ablation table: each setting in which the recipe departs from the
-spec's PPO set-up reverted on its own (one change per row), at the same budget and seeds, each run
-evaluated on the same trials.
+"""The recipe's ablation table: each setting in which the pure-PPO recipe (``lstp-nav-ppo``)
+departs from the spec's PPO set-up reverted on its own (one change per row), and the DAgger warm
+start that ``lstp-nav`` adds to it, at the same budget and seeds, each run evaluated on the same
+trials.
 
     python scripts/ablation.py --out runs/ablation [--rows recipe constant-lr paper-reward ...]
         [--total-steps 400000] [--seeds 0] [--episodes 200] [--eval-seed 3] [--json docs/ablation.json]
 
 Rows (``ROWS``; the first, ``recipe``, is the reference every other row is compared with):
 
-* ``recipe``: ``python -m lstp_jax.train --recipe lstp-nav`` on the single-robot stages;
+* ``recipe``: ``python -m lstp_jax.train --recipe lstp-nav-ppo`` on the single-robot stages;
 * ``constant-lr``: the spec's constant learning rate instead of the original code's KL-adaptive
   step size (``--ppo.no-kl-adaptive-lr``);
 * ``paper-reward``: the paper's collision price -2 instead of -10 (``--reward-calibration paper``);
@@ -17,8 +18,8 @@ Rows (``ROWS``; the first, ``recipe``, is the reference every other row is compa
 * ``16-envs``: the spec's 16 environments x 256-step rollouts instead of 128 x 32 (the same 4096
   samples per update);
 * ``log-std-0``: the spec's initial log-std 0 instead of -1 (``--init-log-std 0``);
-* ``dagger``: adds the planner expert's DAgger warm start (``--warm-start dagger``, recipe
-  ``lstp-nav-dagger``; its imitation is not counted in ``--total-steps``).
+* ``dagger``: adds the planner expert's DAgger warm start (``--warm-start dagger``: recipe
+  ``lstp-nav``; its imitation is not counted in ``--total-steps``).
 
 Each run trains with ``lstp_jax.train.train`` into ``OUT/ROW-sSEED`` on ``--stages`` (default the
 curriculum's single-robot stages: at this budget a run would not reach the multi-robot stage) and
@@ -60,7 +61,7 @@ def _set(**kw):
 
 
 ROWS: dict[str, tuple[str, object]] = {
-    "recipe": ("the lstp-nav recipe", _set()),
+    "recipe": ("the lstp-nav-ppo recipe", _set()),
     "constant-lr": ("constant learning rate (spec) instead of KL-adaptive", _ppo(kl_adaptive_lr=False)),
     "paper-reward": ("collision -2 (paper) instead of -10", _set(reward_calibration="paper")),
     "episode-signal": ("curriculum on agent-episodes instead of agent-trials", _set(curriculum_signal="episodes")),
@@ -110,7 +111,7 @@ class AblationConfig:
 
 def row_config(name: str, cfg: AblationConfig, seed: int) -> T.TrainConfig:
     """The ``TrainConfig`` of one row and seed."""
-    base = dataclasses.replace(T.TrainConfig(), **T.RECIPES["lstp-nav"], recipe="lstp-nav")
+    base = dataclasses.replace(T.TrainConfig(), **T.RECIPES["lstp-nav-ppo"], recipe="lstp-nav-ppo")
     base = dataclasses.replace(base, stages=tuple(cfg.stages), preset=cfg.stages[0], total_steps=cfg.total_steps,
                                seed=seed, out=str(Path(cfg.out) / f"{name}-s{seed}"), keep_checkpoints=1,
                                progress=cfg.progress, tensorboard=False)

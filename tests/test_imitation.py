@@ -119,9 +119,9 @@ def test_checkpoint_loads_and_init_params_accepts_it(run):
     assert all(a.shape == b.shape for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(pol.params)))
     from lstp_jax.policies import resolve_policy
     assert resolve_policy(str(out)).kind == "lstp"
-    # python -m lstp_jax.train --recipe lstp-nav --init-params RUN: the warm-start check of train
+    # python -m lstp_jax.train --recipe lstp-nav-ppo --init-params RUN: the warm-start check of train
     from lstp_jax import train
-    tc = dataclasses.replace(train.TrainConfig(), **train.RECIPES["lstp-nav"], net_hidden=cfg.net_hidden,
+    tc = dataclasses.replace(train.TrainConfig(), **train.RECIPES["lstp-nav-ppo"], net_hidden=cfg.net_hidden,
                              init_params=str(out))
     got = train._warm_start_policy(tc, SimpleNamespace(net_kwargs=tc.net_kwargs(tc.preset)))
     assert got.path == ckpt_mod.latest(out)
@@ -148,7 +148,7 @@ def test_refuses_an_existing_run_and_bad_values(run, capsys):
 
 
 def test_train_dagger_warm_start_clones_then_trains_and_resumes(run, tmp_path, monkeypatch):
-    """``--warm-start dagger`` (recipe lstp-nav-dagger): train hands lstp_jax.imitation the run's
+    """``--warm-start dagger`` (recipe lstp-nav): train hands lstp_jax.imitation the run's
     settings, the clone lands in OUT/imitation, PPO starts from its checkpoint, a resume does not
     clone again, and the flag refuses --init-params. (The module's imitation run stands in for the
     clone, so the imitation is not compiled twice.)"""
@@ -167,7 +167,7 @@ def test_train_dagger_warm_start_clones_then_trains_and_resumes(run, tmp_path, m
                  num_envs_multi=1, total_steps=16, dagger_iterations=3, dagger_episodes=5, dagger_updates=7,
                  ppo=train.PPOConfig(rollout_len=8, minibatches=2, epochs=1, ent_coef=0.0),
                  out=str(out), seed=4, progress=False, tensorboard=False)
-    tc = dataclasses.replace(train.TrainConfig(), **{**train.RECIPES["lstp-nav-dagger"], **small})
+    tc = dataclasses.replace(train.TrainConfig(), **{**train.RECIPES["lstp-nav"], **small})
     assert tc.warm_start == "dagger" and tc.dagger_stages() == ("single-5", "single-30")
     train.train(tc)
     (got,) = calls

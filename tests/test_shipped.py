@@ -16,7 +16,7 @@ from lstp_jax.networks import command_from_action
 
 ROOT = Path(__file__).resolve().parents[1] / "checkpoints"
 SHIPPED = {"lstp": ("lstp", "hs"), "lstp-a14": ("lstp", "hs"), "lstp-recipe-s1": ("lstp", "hs"),
-           "lstp-swap": ("lstp", "hs"), "gru": ("gru", "hs"),
+           "lstp-ppo": ("lstp", "hs"), "lstp-ppo-s1": ("lstp", "hs"), "lstp-swap": ("lstp", "hs"), "gru": ("gru", "hs"),
            "linear": ("linear", "hs"), "cnn": ("cnn", "conventional"), "lstp-conventional": ("lstp", "conventional")}
 PRE_CHECKSUM = {"gru", "linear", "cnn", "lstp-conventional"}
 PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, as the loader before
@@ -28,9 +28,13 @@ PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, a
     "lstp-conventional": ("16ae44015da5ad196aa642682bae28a384f41ece79aea14821a7987911758694", 1350789),
     # shipped after the change (attempt 15), digest from the CheckpointManager-era loader
     "lstp-swap": ("69c147e49875e98067c975711b87ce88a0cb53365d6228b43b7cdbb61f82ab51", 1350789),
-    # attempt 16 (session 7): the recipe's two runs from scratch, digests from the same loader
-    "lstp": ("6abd6da5dc6e204eeb9338f6997c45a4cfd6bf2a63c1783ba9387de6800fc268", 1350789),
-    "lstp-recipe-s1": ("1a26e16d980f88f31c8579488eb913736155a90bbf728ea24f43d0177a11fc85", 1350789),
+    # attempt 16 (session 7): the pure-PPO recipe's two runs from scratch (checkpoints/lstp and
+    # lstp-recipe-s1 until session 9), digests from the same loader
+    "lstp-ppo": ("6abd6da5dc6e204eeb9338f6997c45a4cfd6bf2a63c1783ba9387de6800fc268", 1350789),
+    "lstp-ppo-s1": ("1a26e16d980f88f31c8579488eb913736155a90bbf728ea24f43d0177a11fc85", 1350789),
+    # attempt 18 (session 9): the recipe with its DAgger warm start, seeds 0 and 1, final checkpoints
+    "lstp": ("b09ad5b525182fa7aa74a39f09cdd87e883d29e5d1ea0e1e7d5644ddeea94e45", 1350789),
+    "lstp-recipe-s1": ("ae5fd5411cb77d79c8b1de8a264ed8d73de27cb4370610dafe9754ed90e0b127", 1350789),
 }
 
 

@@ -1,4 +1,5 @@
 """The training command: resume equivalence, data parallelism, errors, checkpoint loading."""
+import dataclasses
 import json
 import os
 import subprocess
@@ -322,10 +323,14 @@ def test_flags_start_from_the_demo_recipe_unless_told(monkeypatch, tmp_path):
     T.main(["--seed", "1", "--out", str(tmp_path / "a")])
     T.main(["--recipe", "spec", "--out", str(tmp_path / "b")])
     T.main(["--recipe", "lstp-nav", "--ppo.lr", "3e-4", "--out", str(tmp_path / "c")])
-    demo, spec, rec = seen
+    demo, spec, rec = seen[:3]
     assert demo.control_hz == 15.0 and demo.total_steps == T.DEMO["total_steps"] and demo.seed == 1
     assert spec.control_hz == TrainConfig().control_hz == 60.0 and spec.total_steps == TrainConfig().total_steps
     assert rec.num_envs == 128 and rec.ppo.rollout_len == 32 and rec.ppo.lr == 3e-4 and rec.recipe == "lstp-nav"
+    assert rec.warm_start == "dagger"  # attempt 18: the DAgger start is lstp-nav's; lstp-nav-ppo is pure PPO
+    T.main(["--recipe", "lstp-nav-ppo", "--out", str(tmp_path / "d")])
+    assert seen[-1].warm_start == "none" and seen[-1].recipe == "lstp-nav-ppo"
+    assert dataclasses.replace(seen[-1], warm_start="dagger", recipe="lstp-nav", out=rec.out, ppo=rec.ppo) == rec
     with pytest.raises(SystemExit):
         T.main(["--recipe", "nope"])
 
@@ -333,13 +338,12 @@ def test_flags_start_from_the_demo_recipe_unless_told(monkeypatch, tmp_path):
 def test_ablation_rows_change_one_setting_each(monkeypatch, capsys):
     """scripts/ablation.py: every row is the recipe with exactly the setting it names changed, each
     validates, and the table is computed against the recipe row of the same seed."""
-    import dataclasses
     from pathlib import Path
     sys.path.insert(0, str(os.path.join(os.path.dirname(__file__), "..", "scripts")))
     import ablation as ab
     cfg = ab.AblationConfig(out="runs/x", total_steps=1000, seeds=(0, 1))
     ref = ab.row_config("recipe", cfg, 0)
-    assert ref.recipe == "lstp-nav" and ref.stages == cfg.stages and ref.total_steps == 1000
+    assert ref.recipe == "lstp-nav-ppo" and ref.stages == cfg.stages and ref.total_steps == 1000
     expect = {"constant-lr": {"ppo"}, "paper-reward": {"reward_calibration"}, "episode-signal": {"curriculum_signal"},
               "no-stagger": {"stagger_resets"}, "16-envs": {"num_envs", "ppo"}, "log-std-0": {"init_log_std"},
               "dagger": {"warm_start"}}
