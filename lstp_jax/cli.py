@@ -105,6 +105,17 @@ def parse(config: type, argv: Sequence[str] | None, prog: str, description: str 
         raise
 
 
+def parse_valid(config: type, argv: Sequence[str] | None, prog: str, description: str | None = None):
+    """``parse``, then the config's ``validate()``: a value it refuses prints one line ``error: ...``
+    and gives None (the command then exits with status 2)."""
+    args = parse(config, argv, prog, description)
+    try:
+        return args.validate()
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return None
+
+
 def _one_line(text: str) -> str:
     """The first paragraph of tyro's error box on one line, after its title."""
     title, body = "", []

@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import checkpoint as ckpt_mod
-from .cli import parse
+from .cli import parse_valid
 from .config import PRESETS, Config
 from .dynamics import action_from_command, command_from_action
 from .expert import ExpertConfig, ExpertField, control_config, make_expert, plan_fields, sample_scenes
@@ -400,11 +400,8 @@ def imitate(cfg: ImitationConfig, command: str | None = None, progress_fn=None) 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    a = parse(ImitationConfig, argv, prog="python -m lstp_jax.imitation", description=__doc__.split("\n\n")[0])
-    try:
-        a.validate()
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
+    a = parse_valid(ImitationConfig, argv, prog="python -m lstp_jax.imitation", description=__doc__.split("\n\n")[0])
+    if a is None:
         return 2
     try:
         imitate(a, command=" ".join(shlex.quote(x) for x in ["python", "-m", "lstp_jax.imitation"] + argv))

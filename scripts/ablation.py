@@ -47,7 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lstp_jax import checkpoint  # noqa: E402
 from lstp_jax import train as T  # noqa: E402
-from lstp_jax.cli import code_version, parse, write_json  # noqa: E402
+from lstp_jax.cli import code_version, parse_valid, write_json  # noqa: E402
 from lstp_jax.metrics import wilson_interval  # noqa: E402
 from lstp_jax.protocols import PROTOCOLS  # noqa: E402
 
@@ -175,11 +175,8 @@ def markdown(doc: dict) -> str:
 
 
 def main(argv=None) -> int:
-    args = parse(AblationConfig, argv, prog="python scripts/ablation.py", description=__doc__.split("\n\n")[0])
-    try:
-        args.validate()
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
+    args = parse_valid(AblationConfig, argv, prog="python scripts/ablation.py", description=__doc__.split("\n\n")[0])
+    if args is None:
         return 2
     doc = run(args)
     print(markdown(doc))
