@@ -148,16 +148,16 @@ def run(cfg: AblationConfig) -> dict:
             folder, wall = train_row(tc)
             meta = checkpoint.read_meta(checkpoint.latest(folder))
             ev = evaluate_policy(str(folder), cfg.protocol, cfg.episodes, cfg.eval_seed, with_records=False)
-            n = int(ev["trials"])
-            lo, hi = wilson_interval(round(ev["SR"] * n), n)
+            n = int(ev["trials"])  # the summary's SR / CR / TR are percentages
+            lo, hi = (100 * x for x in wilson_interval(round(ev["SR"] * n / 100), n))
             results.append({"row": name, "change": ROWS[name][0], "seed": seed, "run": str(folder),
                             "agent_steps": int(meta["agent_steps"]), "stage": meta["stage"],
                             "train_wall_s": float(meta.get("wall_s", wall)), "trial_SR_train": final_trial_sr(folder),
                             "trials": n, "SR": ev["SR"], "CR": ev["CR"], "TR": ev["TR"], "SR_lo": lo, "SR_hi": hi})
-            print(f"   {cfg.protocol} SR {100 * ev['SR']:.1f} CR {100 * ev['CR']:.1f} ({n} trials)", flush=True)
+            print(f"   {cfg.protocol} SR {ev['SR']:.1f} CR {ev['CR']:.1f} ({n} trials)", flush=True)
     ref = {r["seed"]: r["SR"] for r in results if r["row"] == "recipe"}
     for r in results:
-        r["dSR_points"] = 100 * (r["SR"] - ref[r["seed"]])
+        r["dSR_points"] = r["SR"] - ref[r["seed"]]
     return {"config": dataclasses.asdict(cfg), "code": code_version(), "rows": results}
 
 
@@ -168,8 +168,8 @@ def markdown(doc: dict) -> str:
              "", "| row | change against the recipe | seed | SR % [95 % CI] | CR % | TR % | SR - recipe (points) "
              "| final training trial-SR | stage reached | train wall s |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in doc["rows"]:
-        lines.append(f"| {r['row']} | {r['change']} | {r['seed']} | {100 * r['SR']:.1f} [{100 * r['SR_lo']:.1f}, "
-                     f"{100 * r['SR_hi']:.1f}] | {100 * r['CR']:.1f} | {100 * r['TR']:.1f} | {r['dSR_points']:+.1f} | "
+        lines.append(f"| {r['row']} | {r['change']} | {r['seed']} | {r['SR']:.1f} [{r['SR_lo']:.1f}, "
+                     f"{r['SR_hi']:.1f}] | {r['CR']:.1f} | {r['TR']:.1f} | {r['dSR_points']:+.1f} | "
                      f"{r['trial_SR_train']:.2f} | {r['stage']} | {r['train_wall_s']:.0f} |")
     return "\n".join(lines)
 

@@ -357,15 +357,16 @@ def test_ablation_rows_change_one_setting_each(monkeypatch, capsys):
     with pytest.raises(ValueError, match="unknown"):
         ab.AblationConfig(rows=("nope",)).validate()
 
-    fake = {"recipe": 0.6, "paper-reward": 0.45}
+    fake = {"recipe": 60.0, "paper-reward": 45.0}  # percentages, as metrics.summarize gives them
     monkeypatch.setattr(ab, "train_row", lambda tc: (Path(tc.out), 1.0))
     monkeypatch.setattr(ab.checkpoint, "latest", lambda run: run)
     monkeypatch.setattr(ab.checkpoint, "read_meta", lambda ck: {"agent_steps": 1000, "stage": "single-30", "wall_s": 9})
     monkeypatch.setattr(ab, "final_trial_sr", lambda run: 0.5)
     import lstp_jax.evaluate as ev_mod
     monkeypatch.setattr(ev_mod, "evaluate_policy", lambda run, *a, **k: {
-        "trials": 200, "SR": fake[Path(run).name.rsplit("-s", 1)[0]], "CR": 0.1, "TR": 0.0})
+        "trials": 200, "SR": fake[Path(run).name.rsplit("-s", 1)[0]], "CR": 10.0, "TR": 0.0})
     doc = ab.run(dataclasses.replace(cfg, rows=("paper-reward",), seeds=(0,)))
     assert [r["row"] for r in doc["rows"]] == ["recipe", "paper-reward"]
     assert doc["rows"][1]["dSR_points"] == pytest.approx(-15.0) and doc["rows"][0]["dSR_points"] == 0
+    assert 38.0 < doc["rows"][1]["SR_lo"] < 45.0 < doc["rows"][1]["SR_hi"] < 52.0  # Wilson, 90 of 200
     assert "| paper-reward |" in ab.markdown(doc) and "-15.0" in ab.markdown(doc)
