@@ -334,6 +334,11 @@ PRESETS: dict[str, Config] = {
 }
 """Curriculum stages / evaluation presets of SPEC §4."""
 
+SINGLE_ROBOT_STAGES: tuple[str, ...] = tuple(
+    k for k, v in PRESETS.items() if v.world.num_agents == 1 and v.world.layout == "random")
+"""The presets of one robot among randomly placed obstacles: the worlds the planner expert and its
+imitation draw scenes from."""
+
 
 def preset(name: str) -> Config:
     """Return a preset config: ``single-5``, ``single-30`` or ``multi-10`` (SPEC §4), or

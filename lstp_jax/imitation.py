@@ -57,7 +57,7 @@ import numpy as np
 
 from . import checkpoint as ckpt_mod
 from .cli import parse_valid
-from .config import PRESETS, Config
+from .config import PRESETS, SINGLE_ROBOT_STAGES, Config
 from .dynamics import action_from_command, command_from_action
 from .expert import ExpertConfig, ExpertField, control_config, make_expert, plan_fields, sample_scenes
 from .networks import POLICIES, init_params, make_network, network_kwargs
@@ -117,7 +117,7 @@ class ImitationConfig:
         def need(ok, name, v, allowed):
             if not ok:
                 raise ValueError(f"--{name.replace('_', '-')} = {v!r} is invalid; allowed: {allowed}")
-        singles = [k for k, v in PRESETS.items() if v.world.num_agents == 1 and v.world.layout == "random"]
+        singles = SINGLE_ROBOT_STAGES
         need(self.policy in POLICIES, "policy", self.policy, ", ".join(POLICIES))
         need(self.net_hidden >= 4 and self.net_hidden % 4 == 0, "net_hidden", self.net_hidden,
              "a multiple of 4 (attention heads) >= 4")

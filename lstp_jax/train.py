@@ -46,7 +46,7 @@ import jax
 import jax.numpy as jnp
 
 from . import checkpoint as ckpt_mod
-from .config import PRESETS, REWARD_CALIBRATIONS, Config, preset
+from .config import PRESETS, REWARD_CALIBRATIONS, SINGLE_ROBOT_STAGES, Config, preset
 from .env import NavEnv
 from .networks import POLICIES, make_network, network_kwargs, resolve_compute_dtype
 from .ppo import PPOConfig, make_train, shard_runner
@@ -202,8 +202,7 @@ class TrainConfig:
 
     def dagger_stages(self) -> tuple[str, ...]:
         """The stages the ``dagger`` warm start draws its scenes from: the single-robot random worlds."""
-        return tuple(s for s in self.stages if s in PRESETS and PRESETS[s].world.num_agents == 1
-                     and PRESETS[s].world.layout == "random")
+        return tuple(s for s in self.stages if s in SINGLE_ROBOT_STAGES)
 
     def imitation_config(self, out: str | Path):
         """The ``lstp_jax.imitation`` config of the ``dagger`` warm start, into ``out``."""
@@ -315,8 +314,7 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
             f"start it over with --overwrite (deletes those run files), or choose another --out")
     devices = _devices(cfg)
     if cfg.warm_start == "dagger" and not cfg.resume:  # clone the planner expert first (init_params is None)
-        for name in found:  # --overwrite
-            shutil.rmtree(run / name) if (run / name).is_dir() else (run / name).unlink()
+        _remove_run_files(run, found)  # --overwrite
         found = []
         from .imitation import imitate
         print(f"warm start: behaviour cloning + DAgger of the planner expert into {run / 'imitation'}", flush=True)
@@ -325,10 +323,9 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
 
     stage_idx = cfg.stages.index(cfg.preset)
     stage = _Stage(cfg, cfg.stages[stage_idx])
-    warm_cfg = dataclasses.replace(cfg, init_params=str(run / "imitation")) if cfg.warm_start == "dagger" else cfg
-    warm = None if cfg.resume else _warm_start_policy(warm_cfg, stage)  # read before the folder is cleared
-    for name in found:  # --overwrite
-        shutil.rmtree(run / name) if (run / name).is_dir() else (run / name).unlink()
+    warm_path = run / "imitation" if cfg.warm_start == "dagger" else cfg.init_params
+    warm = None if cfg.resume else _warm_start_policy(cfg, stage, warm_path)  # read before the folder is cleared
+    _remove_run_files(run, found)  # --overwrite
     run.mkdir(parents=True, exist_ok=True)
     key = jax.random.PRNGKey(cfg.seed)
     history: list[tuple[float, float]] = []  # (arrived, episodes) per update of the current stage
@@ -480,14 +477,21 @@ def run_files(run: str | Path) -> list[str]:
     return [n for n in RUN_FILES if (Path(run) / n).exists()]
 
 
-def _warm_start_policy(cfg: TrainConfig, stage: "_Stage"):
-    """The checkpoint of ``--init-params`` (None without it), checked against this run's network
-    (``train`` notes it in the run's ``curriculum.log``)."""
-    if not cfg.init_params:
+def _remove_run_files(run: Path, names: list[str]) -> None:
+    """Delete these run files (``--overwrite``)."""
+    for name in names:
+        shutil.rmtree(run / name) if (run / name).is_dir() else (run / name).unlink()
+
+
+def _warm_start_policy(cfg: TrainConfig, stage: "_Stage", path: str | Path | None = None):
+    """The checkpoint of ``--init-params`` (or of ``path``, the ``dagger`` clone; None without
+    either), checked against this run's network (``train`` notes it in the run's ``curriculum.log``)."""
+    path = cfg.init_params if path is None else path
+    if not path:
         return None
-    pol = ckpt_mod.load(cfg.init_params)
+    pol = ckpt_mod.load(path)
     if pol.policy != cfg.policy or dict(pol.net_kwargs) != dict(stage.net_kwargs):
-        raise ValueError(f"--init-params {cfg.init_params!r}: its network ({pol.policy}, {pol.net_kwargs}) differs "
+        raise ValueError(f"--init-params {str(path)!r}: its network ({pol.policy}, {pol.net_kwargs}) differs "
                          f"from this run's ({cfg.policy}, {stage.net_kwargs})")
     return pol
 

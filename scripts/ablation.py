@@ -27,7 +27,7 @@ is resumed, not retrained, when the folder already holds it. Its final checkpoin
 ``--protocol`` (default ``table1``), ``--episodes`` trials of evaluation seed ``--eval-seed``
 (default 3, a selection seed: the README's tables use seed 0). Prints a markdown table (SR / CR /
 TR %, the SR's 95 % Wilson interval, the SR difference to ``recipe``, the final rolling
-training trial-SR and the wall time of the run) and ``--json`` writes it.
+curriculum signal and the wall time of the run) and ``--json`` writes it.
 
 A benchmark-like command, not a test: a 400 k agent-step row takes ~6 min alone on the 2-core CPU
 of the development machine (``dagger`` ~10 min more for its imitation).
@@ -131,7 +131,8 @@ def train_row(tc: T.TrainConfig) -> tuple[Path, float]:
     return run, time.time() - t0
 
 
-def final_trial_sr(run: Path) -> float:
+def final_rolling_sr(run: Path) -> float:
+    """The last update's rolling curriculum signal (agent-trials or agent-episodes, as the row trains)."""
     rows = list(csv.DictReader(open(run / "metrics.csv")))
     return float(rows[-1]["rolling_SR"]) if rows else math.nan
 
@@ -152,7 +153,7 @@ def run(cfg: AblationConfig) -> dict:
             lo, hi = (100 * x for x in wilson_interval(round(ev["SR"] * n / 100), n))
             results.append({"row": name, "change": ROWS[name][0], "seed": seed, "run": str(folder),
                             "agent_steps": int(meta["agent_steps"]), "stage": meta["stage"],
-                            "train_wall_s": float(meta.get("wall_s", wall)), "trial_SR_train": final_trial_sr(folder),
+                            "train_wall_s": float(meta.get("wall_s", wall)), "rolling_SR_train": final_rolling_sr(folder),
                             "trials": n, "SR": ev["SR"], "CR": ev["CR"], "TR": ev["TR"], "SR_lo": lo, "SR_hi": hi})
             print(f"   {cfg.protocol} SR {ev['SR']:.1f} CR {ev['CR']:.1f} ({n} trials)", flush=True)
     ref = {r["seed"]: r["SR"] for r in results if r["row"] == "recipe"}
@@ -166,11 +167,11 @@ def markdown(doc: dict) -> str:
     lines = [f"{c['protocol']}, {c['episodes']} trials of evaluation seed {c['eval_seed']}; "
              f"{c['total_steps']:,} agent-steps per run on {' -> '.join(c['stages'])}",
              "", "| row | change against the recipe | seed | SR % [95 % CI] | CR % | TR % | SR - recipe (points) "
-             "| final training trial-SR | stage reached | train wall s |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| final rolling curriculum SR | stage reached | train wall s |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in doc["rows"]:
         lines.append(f"| {r['row']} | {r['change']} | {r['seed']} | {r['SR']:.1f} [{r['SR_lo']:.1f}, "
                      f"{r['SR_hi']:.1f}] | {r['CR']:.1f} | {r['TR']:.1f} | {r['dSR_points']:+.1f} | "
-                     f"{r['trial_SR_train']:.2f} | {r['stage']} | {r['train_wall_s']:.0f} |")
+                     f"{r['rolling_SR_train']:.2f} | {r['stage']} | {r['train_wall_s']:.0f} |")
     return "\n".join(lines)
 
 

@@ -361,7 +361,7 @@ def test_ablation_rows_change_one_setting_each(monkeypatch, capsys):
     monkeypatch.setattr(ab, "train_row", lambda tc: (Path(tc.out), 1.0))
     monkeypatch.setattr(ab.checkpoint, "latest", lambda run: run)
     monkeypatch.setattr(ab.checkpoint, "read_meta", lambda ck: {"agent_steps": 1000, "stage": "single-30", "wall_s": 9})
-    monkeypatch.setattr(ab, "final_trial_sr", lambda run: 0.5)
+    monkeypatch.setattr(ab, "final_rolling_sr", lambda run: 0.5)
     import lstp_jax.evaluate as ev_mod
     monkeypatch.setattr(ev_mod, "evaluate_policy", lambda run, *a, **k: {
         "trials": 200, "SR": fake[Path(run).name.rsplit("-s", 1)[0]], "CR": 10.0, "TR": 0.0})
