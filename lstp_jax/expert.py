@@ -353,11 +353,12 @@ class ExpertRunConfig:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from .config import PRESETS, SINGLE_ROBOT_STAGES
+    from .config import PRESETS
     a = parse(ExpertRunConfig, argv, prog="python -m lstp_jax.expert", description=__doc__.split("\n\n")[0])
     err = None
-    if a.preset not in PRESETS or PRESETS[a.preset].world.num_agents != 1:
-        err = f"--preset {a.preset!r} is invalid; allowed: " + ", ".join(SINGLE_ROBOT_STAGES)
+    singles = [k for k, v in PRESETS.items() if v.world.num_agents == 1]  # the check's set, named in full
+    if a.preset not in singles:
+        err = f"--preset {a.preset!r} is invalid; allowed: " + ", ".join(singles)
     elif a.episodes < 1:
         err = f"--episodes {a.episodes} is invalid; allowed: >= 1"
     elif not (math.isfinite(a.control_hz) and a.control_hz > 0):
