@@ -86,6 +86,10 @@ class TrainConfig:
     pass_coef: Optional[float] = None
     """the right-hand passing norm's weight per step (``RewardConfig.pass_coef``); None: the reward
     calibration's (0 except ``calibrated-rh``)"""
+    proximity_coef: Optional[float] = None
+    """the proximity term's weight per step (``RewardConfig.proximity_coef``, SPEC §5: 0.03): the price
+    of driving within ``proximity_distance`` of an obstacle or robot; None: the reward calibration's
+    (the spec's 0.03 in every calibration). Scaled by --step-reward-hz like the spec's value"""
     curriculum_signal: Literal["episodes", "trials"] = "episodes"
     """what the rolling success rate counts. episodes: arrivals / (arrivals + collisions), each
     local-replay restore counted as a failure; trials: whole agent-trials, a clean arrival (no
@@ -187,6 +191,9 @@ class TrainConfig:
         need(self.devices >= 0, "devices", self.devices, ">= 0")
         need(self.pass_coef is None or (isinstance(self.pass_coef, (int, float)) and self.pass_coef >= 0),
              "pass_coef", self.pass_coef, "None or >= 0")
+        need(self.proximity_coef is None or (isinstance(self.proximity_coef, (int, float))
+                                             and math.isfinite(self.proximity_coef) and self.proximity_coef >= 0),
+             "proximity_coef", self.proximity_coef, "None or a finite number >= 0")
         need(self.reward_calibration in REWARD_CALIBRATIONS, "reward_calibration", self.reward_calibration,
              ", ".join(REWARD_CALIBRATIONS))
         need(self.warm_start in ("none", "dagger"), "warm_start", self.warm_start, "none, dagger")
@@ -221,9 +228,12 @@ class TrainConfig:
         reward = {"obstacle_reward": self.reward, **REWARD_CALIBRATIONS[self.reward_calibration]}
         if self.pass_coef is not None:
             reward["pass_coef"] = self.pass_coef
+        if self.proximity_coef is not None:
+            reward["proximity_coef"] = self.proximity_coef
         if self.step_reward_hz > 0:
             k = self.step_reward_hz / self.control_hz
-            reward.update(hs_coef=base.reward.hs_coef * k, proximity_coef=base.reward.proximity_coef * k)
+            prox = reward.get("proximity_coef", base.reward.proximity_coef)
+            reward.update(hs_coef=base.reward.hs_coef * k, proximity_coef=prox * k)
         c = base.override(reward=reward,
                                    robot={"dt": 1.0 / self.control_hz},
                                    episode={"max_steps": self.max_steps}, world=world,

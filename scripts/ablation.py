@@ -20,6 +20,10 @@ Rows (``ROWS``; the first, ``recipe``, is the reference every other row is compa
 * ``log-std-0``: the spec's initial log-std 0 instead of -1 (``--init-log-std 0``);
 * ``dagger``: adds the planner expert's DAgger warm start (``--warm-start dagger``: recipe
   ``lstp-nav``; its imitation is not counted in ``--total-steps``).
+* ``clearance-0.1``, ``clearance-0.3``: candidates, not reversions: the proximity term's weight
+  (SPEC §5: 0.03 per step, ``--proximity-coef``) at 0.1 or 0.3, so that side clearance is priced
+  before contact (docs/training-log.md, attempt 20: 88 % of the recipe's obstacle collisions are
+  side swipes at > 0.8 m/s).
 
 Each run trains with ``lstp_jax.train.train`` into ``OUT/ROW-sSEED`` on ``--stages`` (default the
 curriculum's single-robot stages: at this budget a run would not reach the multi-robot stage) and
@@ -70,6 +74,8 @@ ROWS: dict[str, tuple[str, object]] = {
         c, num_envs=16, ppo=dataclasses.replace(c.ppo, rollout_len=256))),
     "log-std-0": ("initial log-std 0 (spec) instead of -1", _set(init_log_std=0.0)),
     "dagger": ("+ the planner expert's DAgger warm start", _set(warm_start="dagger")),
+    "clearance-0.1": ("proximity term 0.1 per step instead of 0.03", _set(proximity_coef=0.1)),
+    "clearance-0.3": ("proximity term 0.3 per step instead of 0.03", _set(proximity_coef=0.3)),
 }
 """Row name -> (what it changes against ``recipe``, a ``TrainConfig -> TrainConfig`` change)."""
 

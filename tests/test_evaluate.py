@@ -232,3 +232,43 @@ def test_passing_side_offsets_closed_form(capsys):
     assert main(["nowhere/ckpt"]) == 2 and "do not exist" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="not a circle swap"):  # refused before any evaluation
         passing_side("nowhere/ckpt", "table1")
+
+
+def test_failure_anatomy_tables_on_hand_made_records(tmp_path, capsys):
+    """scripts/failure_anatomy.py: two side swipes at speed and one slow head-on contact give the
+    counted shares; outcomes split by the planner's detour ratio; a plan of another protocol gives
+    no detour table, a missing or record-less file a one-line error."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from failure_anatomy import collision_table, detour_table, main
+    hit = lambda kind, speed, bearing, t: {"kind": kind, "index": 0, "speed": speed, "closing_speed": 0.2,  # noqa: E731
+                                           "bearing_deg": bearing, "step": int(15 * t), "time_s": t}
+    records = [
+        {"episode": 0, "agent": 0, "outcome": "collision", "steps": 30, "hit": hit("obstacle", 0.95, 70.0, 2.0)},
+        {"episode": 1, "agent": 0, "outcome": "collision", "steps": 90, "hit": hit("obstacle", 0.90, -80.0, 6.0)},
+        {"episode": 2, "agent": 0, "outcome": "collision", "steps": 60, "hit": hit("robot", 0.30, 5.0, 4.0)},
+        {"episode": 3, "agent": 0, "outcome": "success", "steps": 50, "hit": None},
+        {"episode": 4, "agent": 0, "outcome": "trap", "steps": 625, "hit": None},
+    ]
+    obst, robot = collision_table(records)
+    assert (obst["kind"], obst["n"], obst["fast_share"], obst["side_share"], obst["early_share"]) == ("obstacle", 2, 1.0, 1.0, 0.5)
+    assert obst["bearing_median"] == pytest.approx(75.0) and obst["speed_median"] == pytest.approx(0.925)
+    assert (robot["n"], robot["fast_share"], robot["side_share"]) == (1, 0.0, 0.0)
+    plan = [{"episode": e, "agent": 0, "path_m": p, "straight_m": 4.0}
+            for e, p in enumerate([4.2, 8.0, 5.0, 4.1, None])]
+    rows = {r["detour"]: r for r in detour_table(records, plan)}
+    assert rows["1.00-1.15"]["n"] == 2 and rows["1.00-1.15"]["success"] == 50.0  # ratios 1.05 and 1.025
+    assert rows["1.15-1.60"]["collision"] == 100.0 and rows[">= 1.60"]["collision"] == 100.0
+    assert rows["no path"]["trap"] == 100.0
+    ev_json = tmp_path / "eval.json"
+    ev_json.write_text(json.dumps({"results": [{"policy": "p", "protocol": "table2", "seed": 0, "trials": 5,
+                                                "SR": 20.0, "CR": 60.0, "TR": 20.0, "records": records}]}))
+    plan_json = tmp_path / "plan.json"
+    plan_json.write_text(json.dumps({"plan": {"protocol": "table1", "seed": 0, "trials": plan}}))
+    main([str(ev_json), "--plan", str(plan_json)])
+    out = capsys.readouterr().out
+    assert "| obstacle | 2 | 0.93 | 100 % |" in out and "no detour table" in out
+    with pytest.raises(SystemExit, match="not a file"):
+        main([str(tmp_path / "missing.json")])
+    (tmp_path / "bad.json").write_text(json.dumps({"results": [{"policy": "p"}]}))
+    with pytest.raises(SystemExit, match="no per-trial records"):
+        main([str(tmp_path / "bad.json")])

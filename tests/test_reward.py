@@ -215,3 +215,20 @@ def test_reward_calibrations_and_the_pass_coef_flag():
     assert rw(pass_coef=0.1).pass_coef == 0.1 and rw(pass_coef=0.1).r_collision == -2.0
     with pytest.raises(ValueError, match="--pass-coef"):
         rw(pass_coef=-1.0)
+
+
+def test_proximity_coef_flag_overrides_the_calibration_and_scales_with_the_rate():
+    """``--proximity-coef`` replaces SPEC §5's 0.03 in any calibration, leaves the other constants
+    alone, and is scaled by --step-reward-hz like the spec's value; a negative or NaN weight is
+    refused with the flag's name."""
+    import dataclasses
+    from lstp_jax.train import TrainConfig
+    rw = lambda **kw: dataclasses.replace(TrainConfig(), **kw).validate().env_config("single-30").reward
+    assert rw().proximity_coef == pytest.approx(0.03)
+    r = rw(reward_calibration="calibrated", proximity_coef=0.3)
+    assert (r.proximity_coef, r.r_collision, r.hs_coef) == (pytest.approx(0.3), -10.0, pytest.approx(0.05))
+    assert rw(proximity_coef=0.3, step_reward_hz=60.0, control_hz=15.0).proximity_coef == pytest.approx(1.2)
+    assert rw(step_reward_hz=60.0, control_hz=15.0).proximity_coef == pytest.approx(0.12)
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="--proximity-coef"):
+            rw(proximity_coef=bad)
