@@ -250,7 +250,8 @@ def test_failure_anatomy_tables_on_hand_made_records(tmp_path, capsys):
         {"episode": 4, "agent": 0, "outcome": "trap", "steps": 625, "hit": None},
     ]
     obst, robot = collision_table(records)
-    assert (obst["kind"], obst["n"], obst["fast_share"], obst["side_share"], obst["early_share"]) == ("obstacle", 2, 1.0, 1.0, 0.5)
+    shares = (obst["kind"], obst["n"], obst["fast_share"], obst["side_share"], obst["early_share"])
+    assert shares == ("obstacle", 2, 1.0, 1.0, 0.5)
     assert obst["bearing_median"] == pytest.approx(75.0) and obst["speed_median"] == pytest.approx(0.925)
     assert (robot["n"], robot["fast_share"], robot["side_share"]) == (1, 0.0, 0.0)
     plan = [{"episode": e, "agent": 0, "path_m": p, "straight_m": 4.0}
