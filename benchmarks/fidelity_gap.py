@@ -48,14 +48,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lstp_jax.cli import code_version, parse, write_json  # noqa: E402
 from lstp_jax.config import Config, preset  # noqa: E402
 from lstp_jax.metrics import HIT_KIND_NAMES  # noqa: E402
-from lstp_jax.protocols import EVAL_SEED_BASE, PROTOCOLS, eval_config, get_protocol  # noqa: E402
+from lstp_jax.protocols import PROTOCOLS, eval_config, get_protocol  # noqa: E402
 from pybullet_check import eval as pe  # noqa: E402
 from pybullet_check.robot import RobotParams  # noqa: E402
 
@@ -120,8 +119,9 @@ def _bullet_kwargs(v: Variant) -> dict:
 
 
 def run(checkpoint: str, protocol: str, episodes: int, seed: int = 0, variants=VARIANT_NAMES,
-        max_steps: int | None = None, progress: bool = True) -> dict:
-    """Every variant of ``variants`` on the same ``episodes`` scenes; returns the JSON document."""
+        max_steps: int | None = None, progress: bool = True, workers: int = 1) -> dict:
+    """Every variant of ``variants`` on the same ``episodes`` scenes; returns the JSON document.
+    ``workers``: PyBullet episodes in that many processes (``pybullet_check.eval.bullet_results``)."""
     by_name = {v.name: v for v in VARIANTS}
     policy = pe.load_policy(checkpoint)
     base_cfg = policy.config if policy.config is not None else preset(get_protocol(protocol).preset)
@@ -145,7 +145,7 @@ def run(checkpoint: str, protocol: str, episodes: int, seed: int = 0, variants=V
         bkey = (cfg, v.bullet, v.robot, v.bullet_noise_offset)
         if bkey not in bul_cache:
             bul_cache[bkey] = _bullet_results(policy if not v.shared else sur_policy, cfg, episodes, seed, v.robot, kw,
-                                              progress, name, v.bullet_noise_offset)
+                                              progress, name, v.bullet_noise_offset, workers)
         bul = bul_cache[bkey]
         if base is None:  # the first variant run is the reference of the self-agreement columns
             base = (sur, bul)
@@ -179,24 +179,16 @@ def run(checkpoint: str, protocol: str, episodes: int, seed: int = 0, variants=V
 
 
 def _bullet_results(policy, cfg: Config, episodes: int, seed: int, robot: RobotParams, kw: dict, progress: bool,
-                    name: str, noise_offset: int = 0) -> dict:
+                    name: str, noise_offset: int = 0, workers: int = 1) -> dict:
     scenes = pe.episode_scenes(cfg, seed, episodes, None)
-    actor = pe.make_bullet_actor(policy, cfg)
-    a = cfg.world.num_agents
-    bul = {"arrived": np.zeros((episodes, a), bool), "collided": np.zeros((episodes, a), bool),
-           "steps": np.zeros((episodes, a), np.int32), "dt": cfg.robot.dt,
-           "hit": {**pe.empty_hits((episodes, a)), "gap": np.zeros((episodes, a)), "depth": np.zeros((episodes, a)),
-                   "via": np.full((episodes, a), "", dtype=object)}}
-    for e, sc in enumerate(scenes):
-        rng = np.random.default_rng([EVAL_SEED_BASE + seed + noise_offset, e])  # pybullet_check.eval's at offset 0
-        r = pe.run_bullet_episode(sc, cfg, actor, rng, robot, **kw)
-        for k in ("arrived", "collided", "steps"):
-            bul[k][e] = r[k]
-        for k in bul["hit"]:
-            bul["hit"][k][e] = r["hit"][k]
+    done = []
+
+    def tick(e: int, r: dict) -> None:
+        done.append(e)
         if progress:
-            print(f"  {name}: PyBullet episode {e + 1}/{episodes}", file=sys.stderr)
-    return bul
+            print(f"  {name}: PyBullet episode {len(done)}/{episodes}", file=sys.stderr)
+
+    return pe.bullet_results(policy, cfg, scenes, seed, robot, kw, workers, noise_offset, on_episode=tick)
 
 
 def markdown(doc: dict) -> str:
@@ -231,6 +223,8 @@ class FidelityGapConfig:
     """T_max in 60 Hz steps (default: the protocol's)"""
     json: Optional[str] = None
     """write the per-variant comparisons and records here"""
+    workers: int = 1
+    """PyBullet episodes run in this many processes at once (one core each; same results)"""
     no_progress: bool = False
     """no progress lines on stderr"""
 
@@ -240,8 +234,8 @@ def main(argv=None) -> int:
     if args.protocol not in PROTOCOLS:
         print(f"error: --protocol {args.protocol!r} is invalid; allowed: {', '.join(PROTOCOLS)}", file=sys.stderr)
         return 2
-    if args.episodes < 1 or (args.max_steps is not None and args.max_steps < 1):
-        print("error: --episodes and --max-steps must be >= 1", file=sys.stderr)
+    if args.episodes < 1 or args.workers < 1 or (args.max_steps is not None and args.max_steps < 1):
+        print("error: --episodes, --workers and --max-steps must be >= 1", file=sys.stderr)
         return 2
     names = VARIANT_NAMES if args.variants == "all" else tuple(n.strip() for n in args.variants.split(",") if n.strip())
     bad = [n for n in names if n not in VARIANT_NAMES]
@@ -256,7 +250,7 @@ def main(argv=None) -> int:
         return 2
     try:
         doc = run(args.checkpoint, args.protocol, args.episodes, args.seed, names, args.max_steps,
-                  progress=not args.no_progress)
+                  progress=not args.no_progress, workers=args.workers)
     except pe.EvalError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

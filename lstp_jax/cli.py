@@ -48,12 +48,14 @@ def cli_fail(msg: str) -> int:
 
 
 def bad_counts(args) -> str | None:
-    """The error for a non-positive ``--episodes`` / ``--max-steps`` (shared with
+    """The error for a non-positive ``--episodes`` / ``--max-steps`` / ``--workers`` (shared with
     ``pybullet_check.eval``), or None."""
     if args.episodes is not None and args.episodes < 1:
         return f"--episodes {args.episodes} is invalid; allowed: >= 1"
     if args.max_steps is not None and args.max_steps < 1:
         return f"--max-steps {args.max_steps} is invalid; allowed: >= 1"
+    if getattr(args, "workers", 1) < 1:
+        return f"--workers {args.workers} is invalid; allowed: >= 1"
     return None
 
 

@@ -166,6 +166,11 @@ def ppo_loss(params, apply_fn, batch: Transition, adv: jax.Array, ret: jax.Array
     return loss, aux
 
 
+_global_norm = getattr(getattr(optax, "tree", None), "norm", None) or optax.global_norm
+"""The global L2 norm of a gradient tree (``optax.tree.norm``; ``optax.global_norm`` before 0.2.5, where
+it is not deprecated yet): a logged metric only (the clipping is ``optax.clip_by_global_norm``)."""
+
+
 def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
     if cfg.anneal_lr:
         lr = optax.linear_schedule(cfg.lr, 0.0, cfg.total_updates_for_anneal * cfg.epochs * cfg.minibatches)
@@ -299,7 +304,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
                     params, apply_fn, batch, adv_f[idx], ret_f[idx], ppo)
                 updates, opt_state = tx.update(grads, opt_state, params)
                 params = optax.apply_updates(params, updates)
-                aux = dict(aux, loss=loss, grad_norm=optax.global_norm(grads))
+                aux = dict(aux, loss=loss, grad_norm=_global_norm(grads))
                 if ppo.kl_adaptive_lr:
                     opt_state = kl_adapt(opt_state, aux["approx_kl"], ppo)
                 return (params, opt_state), aux

@@ -114,6 +114,9 @@ class PybulletEvalConfig:
     """write the comparison and per-trial records here"""
     surrogate_dynamics: Literal["default", "calibrated"] = "default"
     """the surrogate's actuator / slip parameters: the checkpoint's own (default) or pybullet_check/calibrated.json"""
+    workers: int = 1
+    """PyBullet episodes run in this many processes at once (each on one core; the results do not
+    depend on it: episode e draws its noise from its own stream)"""
     no_progress: bool = False
     """no progress bar"""
 
@@ -340,6 +343,72 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
         world.close()
 
 
+def bullet_rng(seed: int, episode: int, noise_offset: int = 0) -> np.random.Generator:
+    """The PyBullet side's noise stream of one episode (LiDAR noise): a function of the evaluation
+    seed and the episode alone, so that episodes can run in any order or process."""
+    return np.random.default_rng([EVAL_SEED_BASE + seed + noise_offset, episode])
+
+
+_WORKER: dict = {}
+"""A worker process's actor and settings (``_init_worker``)."""
+
+
+def _init_worker(policy: PolicySpec, cfg: Config, robot: RobotParams, options: dict) -> None:
+    _WORKER.update(actor=make_bullet_actor(policy, cfg), cfg=cfg, robot=robot, options=options)
+
+
+def _worker_episode(task: tuple) -> tuple[int, dict]:
+    e, scene, seed, noise_offset = task
+    w = _WORKER
+    return e, run_bullet_episode(scene, w["cfg"], w["actor"], bullet_rng(seed, e, noise_offset), w["robot"],
+                                 **w["options"])
+
+
+def bullet_results(policy: PolicySpec, cfg: Config, scenes: Sequence[Scene], seed: int,
+                   robot: RobotParams = RobotParams(), bullet_options: dict | None = None, workers: int = 1,
+                   noise_offset: int = 0, on_episode: Callable[[int, dict], None] | None = None) -> dict:
+    """``run_bullet_episode`` on every scene: per-trial (E, A) ``arrived`` / ``collided`` / ``steps``,
+    ``hit`` (with PyBullet's ``gap`` / ``depth`` / ``via``), ``dt`` and ``control_steps``.
+
+    ``workers > 1`` runs the episodes in that many spawned processes (PyBullet and the actor are
+    single-threaded, so on an idle machine the wall time divides by about ``workers``); the results
+    are the same as with one, because each episode's noise is ``bullet_rng(seed, e)``.
+    ``on_episode(e, result)`` is called as each episode finishes (in completion order)."""
+    if not isinstance(workers, int) or workers < 1:
+        raise EvalError(f"workers = {workers!r} is invalid; allowed: an integer >= 1")
+    a = cfg.world.num_agents
+    n = len(scenes)
+    bul = {"arrived": np.zeros((n, a), bool), "collided": np.zeros((n, a), bool),
+           "steps": np.zeros((n, a), np.int32), "dt": cfg.robot.dt,
+           "hit": {**empty_hits((n, a)), "gap": np.zeros((n, a)), "depth": np.zeros((n, a)),
+                   "via": np.full((n, a), "", dtype=object)}, "control_steps": 0}
+    options = dict(bullet_options or {})
+
+    def take(e: int, r: dict) -> None:
+        for k in ("arrived", "collided", "steps"):
+            bul[k][e] = r[k]
+        for k in bul["hit"]:
+            bul["hit"][k][e] = r["hit"][k]
+        bul["control_steps"] += int(np.asarray(r["steps"]).max())
+        if on_episode is not None:
+            on_episode(e, r)
+
+    if workers == 1 or n <= 1:
+        actor = make_bullet_actor(policy, cfg)
+        for e, sc in enumerate(scenes):
+            take(e, run_bullet_episode(sc, cfg, actor, bullet_rng(seed, e, noise_offset), robot, **options))
+        return bul
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    host = dataclasses.replace(policy, params=jax.device_get(policy.params))
+    tasks = [(e, jax.device_get(sc), seed, noise_offset) for e, sc in enumerate(scenes)]
+    with ProcessPoolExecutor(max_workers=min(workers, n), mp_context=mp.get_context("spawn"),
+                             initializer=_init_worker, initargs=(host, cfg, robot, options)) as pool:
+        for fut in as_completed([pool.submit(_worker_episode, t) for t in tasks]):
+            take(*fut.result())
+    return bul
+
+
 # ------------------------------------------------------------------------------------------
 # the surrogate side
 # ------------------------------------------------------------------------------------------
@@ -483,9 +552,11 @@ def with_calibrated_dynamics(policy: PolicySpec, protocol: str) -> PolicySpec:
 def evaluate(policy_name: str, protocol: str = _D.protocol, episodes: int | None = _D.episodes, seed: int = _D.seed,
              scenario: str | None = _D.scenario, max_steps: int | None = _D.max_steps, progress: bool = True,
              robot: RobotParams = RobotParams(), policy: PolicySpec | None = None,
-             surrogate_dynamics: str = _D.surrogate_dynamics, bullet_options: dict | None = None) -> dict:
+             surrogate_dynamics: str = _D.surrogate_dynamics, bullet_options: dict | None = None,
+             workers: int = _D.workers) -> dict:
     """Both simulators on the same scenes; returns the comparison dict (see ``compare``).
-    ``bullet_options``: keyword arguments of ``run_bullet_episode`` (its one-change switches).
+    ``bullet_options``: keyword arguments of ``run_bullet_episode`` (its one-change switches);
+    ``workers``: PyBullet episodes in that many processes (``bullet_results``).
     ``surrogate_dynamics="calibrated"`` runs the surrogate with the PyBullet-calibrated dynamics
     (``calibrated_config``); the PyBullet side is the same either way (the calibration only
     touches the surrogate's actuator / slip fields)."""
@@ -508,33 +579,26 @@ def evaluate(policy_name: str, protocol: str = _D.protocol, episodes: int | None
     scenes = episode_scenes(cfg, seed, episodes, scenario)
     sur = surrogate_results(policy, protocol, episodes, seed, scenario, max_steps, progress)
     t_sur = time.time() - t0
-    actor = make_bullet_actor(policy, cfg)
     bar = None
     if progress:
         from tqdm.auto import tqdm
         bar = tqdm(total=episodes * a, unit="trial", desc=f"PyBullet {policy.label}", dynamic_ncols=True)
+    done: list[dict] = []
+
+    def tick(e: int, r: dict) -> None:
+        done.append(r)
+        if bar is not None:
+            bar.update(a)
+            s = summarize({k: np.stack([d[k] for d in done]) for k in ("arrived", "collided", "steps")})
+            bar.set_postfix(SR=f"{s['SR']:.1f}", CR=f"{s['CR']:.1f}", refresh=False)
+
     t1 = time.time()
-    bul = {"arrived": np.zeros((episodes, a), bool), "collided": np.zeros((episodes, a), bool),
-           "steps": np.zeros((episodes, a), np.int32), "dt": cfg.robot.dt,
-           "hit": {**empty_hits((episodes, a)), "gap": np.zeros((episodes, a)), "depth": np.zeros((episodes, a)),
-                   "via": np.full((episodes, a), "", dtype=object)}}
-    bullet_steps = 0
     try:
-        for e, sc in enumerate(scenes):
-            rng = np.random.default_rng([EVAL_SEED_BASE + seed, e])
-            r = run_bullet_episode(sc, cfg, actor, rng, robot, **(bullet_options or {}))
-            for k in ("arrived", "collided", "steps"):
-                bul[k][e] = r[k]
-            for k in bul["hit"]:
-                bul["hit"][k][e] = r["hit"][k]
-            bullet_steps += int(r["steps"].max())
-            if bar is not None:
-                bar.update(a)
-                s = summarize({k: bul[k][: e + 1] for k in ("arrived", "collided", "steps")})
-                bar.set_postfix(SR=f"{s['SR']:.1f}", CR=f"{s['CR']:.1f}", refresh=False)
+        bul = bullet_results(policy, cfg, scenes, seed, robot, bullet_options, workers, on_episode=tick)
     finally:
         if bar is not None:
             bar.close()
+    bullet_steps = bul["control_steps"]
     t_bul = time.time() - t1
     cmp = compare(sur, bul)
     cmp.update({
@@ -545,7 +609,7 @@ def evaluate(policy_name: str, protocol: str = _D.protocol, episodes: int | None
         "surrogate_via": sur["via"], "wall_s": {"surrogate": t_sur, "pybullet": t_bul},
         "pybullet_control_steps": bullet_steps, "robot": robot.to_dict(),
         "code_version": code_version(("lstp_jax", "pybullet_check"), per_file=True),
-        "bullet_options": dict(bullet_options or {}),
+        "bullet_options": dict(bullet_options or {}), "workers": workers,
         "records": [{"episode": e, "agent": i,
                      "surrogate": rs["outcome"], "surrogate_steps": rs["steps"], "surrogate_hit": rs["hit"],
                      "pybullet": rb["outcome"], "pybullet_steps": rb["steps"], "pybullet_hit": rb["hit"]}
@@ -587,7 +651,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise EvalError(f"--surrogate-dynamics calibrated: {CALIBRATION_FILE} does not exist "
                                 "(run python -m pybullet_check.calibrate)")
         cmp = evaluate(args.checkpoint, args.protocol, args.episodes, args.seed, args.scenario, args.max_steps,
-                       progress=not args.no_progress, policy=policy, surrogate_dynamics=args.surrogate_dynamics)
+                       progress=not args.no_progress, policy=policy, surrogate_dynamics=args.surrogate_dynamics,
+                       workers=args.workers)
     except EvalError as e:
         return fail(str(e))
     where = f"scenario {Path(args.scenario).name}" if args.scenario else f"{args.protocol} scenes (seed {args.seed})"

@@ -398,3 +398,24 @@ def test_fidelity_gap_benchmark_runs(tiny_ckpt, tmp_path, capsys):
     assert "| variant | SR surrogate % |" in fg.markdown(doc)
     assert fg.main(["--checkpoint", str(tiny_ckpt), "--variants", "nope"]) == 2
     assert "unknown variant" in capsys.readouterr().err
+
+
+def test_bullet_results_in_worker_processes_equal_one_process(tiny_ckpt):
+    """``bullet_results`` with two spawned worker processes gives the same per-trial outcomes, steps
+    and hits as one process: each episode's LiDAR noise comes from its own (seed, episode) stream.
+    A bad worker count is refused before any work."""
+    from pybullet_check.eval import EvalError, bullet_results, episode_scenes, eval_config, load_policy
+    policy = load_policy(str(tiny_ckpt))
+    cfg = eval_config("table2", policy.config, 20)
+    scenes = episode_scenes(cfg, 0, 3, None)
+    seen = []
+    one = bullet_results(policy, cfg, scenes, 0, on_episode=lambda e, r: seen.append(e))
+    two = bullet_results(policy, cfg, scenes, 0, workers=2)
+    assert seen == [0, 1, 2] and one["steps"].shape == (3, 10)
+    for k in ("arrived", "collided", "steps"):
+        np.testing.assert_array_equal(one[k], two[k])
+    for k in one["hit"]:
+        np.testing.assert_array_equal(one["hit"][k], two["hit"][k])
+    assert one["control_steps"] == two["control_steps"] > 0
+    with pytest.raises(EvalError, match="workers"):
+        bullet_results(policy, cfg, scenes, 0, workers=0)
