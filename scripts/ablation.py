@@ -5,6 +5,7 @@ trials.
 
     python scripts/ablation.py --out runs/ablation [--rows recipe constant-lr paper-reward ...]
         [--total-steps 400000] [--seeds 0] [--episodes 200] [--eval-seed 3] [--json docs/ablation.json]
+        [--init-params CKPT --stages multi-10-swap --protocol table2-orig --episodes 20]
 
 Rows (``ROWS``; the first, ``recipe``, is the reference every other row is compared with):
 
@@ -94,6 +95,10 @@ class AblationConfig:
     """curriculum of every run"""
     seeds: tuple[int, ...] = (0,)
     """training seeds (each row runs once per seed)"""
+    init_params: Optional[str] = None
+    """start every run from this policy (a run or checkpoint folder, ``--init-params`` of the
+    trainer) instead of a random network: e.g. one trained policy and ``--stages multi-10-swap``
+    for rows that differ only in the multi-robot stage"""
     protocol: str = "table1"
     episodes: int = 200
     """evaluation episodes per run (table1: one trial each)"""
@@ -120,7 +125,7 @@ def row_config(name: str, cfg: AblationConfig, seed: int) -> T.TrainConfig:
     base = dataclasses.replace(T.TrainConfig(), **T.RECIPES["lstp-nav-ppo"], recipe="lstp-nav-ppo")
     base = dataclasses.replace(base, stages=tuple(cfg.stages), preset=cfg.stages[0], total_steps=cfg.total_steps,
                                seed=seed, out=str(Path(cfg.out) / f"{name}-s{seed}"), keep_checkpoints=1,
-                               progress=cfg.progress, tensorboard=False)
+                               progress=cfg.progress, tensorboard=False, init_params=cfg.init_params)
     return ROWS[name][1](base).validate()
 
 
