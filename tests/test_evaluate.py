@@ -273,3 +273,21 @@ def test_failure_anatomy_tables_on_hand_made_records(tmp_path, capsys):
     (tmp_path / "bad.json").write_text(json.dumps({"results": [{"policy": "p"}]}))
     with pytest.raises(SystemExit, match="no per-trial records"):
         main([str(tmp_path / "bad.json")])
+
+
+def test_plot_convention_reads_passing_tables(tmp_path, capsys):
+    """scripts/plot_convention.py: the rows of passing_side.py tables, the correlation of SR with
+    |mean offset| (1 for points on a line), the figure; a missing table is a one-line error."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from plot_convention import main, read_tables
+    t = tmp_path / "p.txt"
+    t.write_text("| checkpoint | SR % | passing to the left % | median abs offset (m) | mean offset (m) |\n"
+                 "|---|---|---|---|---|\n| runs/a | 40.0 | 50 | 1.00 | +0.50 |\n"
+                 "| runs/a/checkpoints/step_000000010 | 60.0 | 10 | 2.00 | -1.50 |\n| runs/b | 80.0 | 90 | 2.50 | +2.50 |\n")
+    rows = read_tables([t])
+    assert [r["SR"] for r in rows] == [40.0, 60.0, 80.0] and rows[1]["mean_offset_m"] == -1.5
+    out = tmp_path / "f.png"
+    assert main([str(t), "--out", str(out)]) == pytest.approx(1.0)
+    assert out.stat().st_size > 10_000 and "corr" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="not a file"):
+        read_tables([tmp_path / "missing.txt"])
