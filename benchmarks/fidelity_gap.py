@@ -48,7 +48,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lstp_jax.cli import code_version, parse, write_json  # noqa: E402
