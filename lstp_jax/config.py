@@ -117,18 +117,25 @@ class RewardConfig:
     left is a convention that a symmetric meeting (the circle swap) cannot find by itself
     (``reward.passing_penalty``; docs/training-log.md, attempt 17)"""
     pass_distance: float = 2.0  # m, centre to centre, the reach of the passing norm
+    pass_width: float = 0.0
+    """m, the margin the passing norm asks for: a robot ahead is priced unless its closest-approach
+    point lies at least this far to the left of the robot's heading line (0: any point on the left
+    passes; > 0 also prices a narrow pass on the left, so the convention it asks for is wide)"""
 
 
 REWARD_CALIBRATIONS: dict[str, dict] = {
     "paper": {},
     "calibrated": {"r_collision": -10.0},
     "calibrated-rh": {"r_collision": -10.0, "pass_coef": 0.05},
+    "calibrated-rh-wide": {"r_collision": -10.0, "pass_coef": 0.1, "pass_distance": 3.0, "pass_width": 1.0},
 }
 """Named reward calibrations: ``RewardConfig`` overrides on top of the paper's constants (SPEC §5).
 ``calibrated`` prices a collision at -10 (paper -2): with the HS and proximity terms costing
 ~0.05-0.1 per step near clutter, -2 made crashing out of a pocket cheaper than driving on
 (docs/training-log.md; issue "Training that holds", hypothesis 1). ``calibrated-rh`` adds the
-right-hand passing norm (``RewardConfig.pass_coef``)."""
+right-hand passing norm (``RewardConfig.pass_coef``); ``calibrated-rh-wide`` asks for a wide pass: others
+kept at least 1 m to the left at the closest approach, within 3 m, at 0.1 per robot and step
+(docs/training-log.md, attempt 21)."""
 
 
 @dataclass(frozen=True)
@@ -301,6 +308,7 @@ class Config:
         nonneg(rw.proximity_distance, "reward.proximity_distance")
         nonneg(rw.pass_coef, "reward.pass_coef")
         pos(rw.pass_distance, "reward.pass_distance")
+        nonneg(rw.pass_width, "reward.pass_width")
         need(isinstance(rp.buffer_len, int) and rp.buffer_len >= 1, "replay.buffer_len", rp.buffer_len,
              "an integer >= 1")
         need(isinstance(rp.max_collisions, int) and rp.max_collisions >= 0, "replay.max_collisions",

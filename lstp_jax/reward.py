@@ -64,7 +64,8 @@ def passing_penalty(pos: jax.Array, yaw: jax.Array, vel_world: jax.Array, rw: Re
                     mask: jax.Array | None = None) -> jax.Array:
     """The right-hand passing norm: -pass_coef for each other robot j that is within
     ``pass_distance`` of robot i, ahead of it (positive along i's heading), closing in, and whose
-    closest-approach point at the current velocities lies on i's right. pos (A, 2), yaw (A,),
+    closest-approach point at the current velocities lies on i's right, or on its left by less than
+    ``pass_width`` (signed distance from i's heading line, left +). pos (A, 2), yaw (A,),
     vel_world (A, 2) world-frame velocities; ``mask`` (A,) robots that count as others (default
     all). Returns (A,) <= 0; 0 when ``pass_coef`` is 0."""
     a = pos.shape[0]
@@ -74,7 +75,8 @@ def passing_penalty(pos: jax.Array, yaw: jax.Array, vel_world: jax.Array, rw: Re
     pu = jnp.sum(p * u, -1)
     uu = jnp.sum(u * u, -1)
     miss = p - (pu / jnp.maximum(uu, 1e-12))[..., None] * u  # j relative to i at the closest approach
-    right = head[..., 0] * miss[..., 1] - head[..., 1] * miss[..., 0] < 0.0
+    left_of_line = head[..., 0] * miss[..., 1] - head[..., 1] * miss[..., 0]  # signed, left +
+    right = left_of_line < rw.pass_width
     ahead = jnp.sum(p * head, -1) > 0.0
     near = jnp.sum(p * p, -1) < rw.pass_distance ** 2
     other = ~jnp.eye(a, dtype=bool)

@@ -79,10 +79,11 @@ class TrainConfig:
     """parallel environments in multi-agent stages (x agents each)"""
     reward: Literal["hs", "conventional"] = "hs"
     """obstacle reward: heading-stability (HS) or conventional (proximity only)"""
-    reward_calibration: Literal["paper", "calibrated", "calibrated-rh"] = "paper"
+    reward_calibration: Literal["paper", "calibrated", "calibrated-rh", "calibrated-rh-wide"] = "paper"
     """paper: the reward constants of SPEC §5; calibrated: ``config.REWARD_CALIBRATIONS["calibrated"]``
     on top of them (a collision priced at -10 instead of -2); calibrated-rh: the same plus the
-    right-hand passing norm (``RewardConfig.pass_coef`` 0.05)"""
+    right-hand passing norm (``RewardConfig.pass_coef`` 0.05); calibrated-rh-wide: a wide pass asked
+    for (0.1 per robot within 3 m that would pass less than 1 m to the left)"""
     pass_coef: Optional[float] = None
     """the right-hand passing norm's weight per step (``RewardConfig.pass_coef``); None: the reward
     calibration's (0 except ``calibrated-rh``)"""

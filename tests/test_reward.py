@@ -127,8 +127,8 @@ def test_goal_arrival_collision(cfg):
 
 # -- the right-hand passing norm (RewardConfig.pass_coef; off in the paper's constants) -----------
 
-def _rw(coef=0.05, dist=2.0):
-    return preset("multi-10").override(reward={"pass_coef": coef, "pass_distance": dist}).reward
+def _rw(coef=0.05, dist=2.0, width=0.0):
+    return preset("multi-10").override(reward={"pass_coef": coef, "pass_distance": dist, "pass_width": width}).reward
 
 
 def test_passing_norm_closed_form_cases():
@@ -150,13 +150,19 @@ def test_passing_norm_closed_form_cases():
     # a robot standing still ahead and to the right, approached head on: passed on the right
     assert pen([1.0, -0.4], v=jnp.array([[1.0, 0.0], [0.0, 0.0]]))[0] == -0.05
     assert pen([1.0, 0.4], v=jnp.array([[1.0, 0.0], [0.0, 0.0]]))[0] == 0.0
+    # pass_width 1 m: a pass on the left closer than 1 m is priced too, a wider one is not
+    np.testing.assert_allclose(pen([1.5, 0.3], r=_rw(width=1.0)), [-0.05, -0.05])
+    np.testing.assert_allclose(pen([1.5, 1.2], r=_rw(width=1.0)), [0.0, 0.0])
+    np.testing.assert_allclose(pen([1.5, -1.2], r=_rw(width=1.0)), [-0.05, -0.05])
 
 
-def test_passing_norm_against_a_brute_force_rollout():
+@pytest.mark.parametrize("width", [0.0, 0.8])
+def test_passing_norm_against_a_brute_force_rollout(width):
     """Random pairs: the side of the closest approach found by stepping the relative motion on a
-    fine time grid agrees with the closed form wherever the approach is not a near miss of 0."""
+    fine time grid, against ``pass_width``, agrees with the closed form wherever the approach is
+    not within 1 mm of the width."""
     rng = np.random.default_rng(11)
-    rw = _rw(dist=3.0)
+    rw = _rw(dist=3.0, width=width)
     agree = checked = 0
     for _ in range(400):
         pos = rng.uniform(-1.5, 1.5, (2, 2))
@@ -172,8 +178,8 @@ def test_passing_norm_against_a_brute_force_rollout():
         miss = track[k]
         side = head[0] * miss[1] - head[1] * miss[0]
         closing = k > 0  # the distance first shrinks
-        want = -0.05 if (np.dot(p, p) < 9.0 and np.dot(p, head) > 0 and closing and side < 0) else 0.0
-        if abs(side) < 1e-3 or abs(np.dot(p, head)) < 1e-6:
+        want = -0.05 if (np.dot(p, p) < 9.0 and np.dot(p, head) > 0 and closing and side < width) else 0.0
+        if abs(side - width) < 1e-3 or abs(np.dot(p, head)) < 1e-6:
             continue
         checked += 1
         agree += math.isclose(got, want, abs_tol=1e-7)
@@ -213,6 +219,9 @@ def test_reward_calibrations_and_the_pass_coef_flag():
     assert rw(reward_calibration="calibrated-rh").pass_coef == 0.05
     assert rw(reward_calibration="calibrated-rh", pass_coef=0.2).pass_coef == 0.2
     assert rw(pass_coef=0.1).pass_coef == 0.1 and rw(pass_coef=0.1).r_collision == -2.0
+    wide = rw(reward_calibration="calibrated-rh-wide")
+    assert (wide.r_collision, wide.pass_coef, wide.pass_distance, wide.pass_width) == (-10.0, 0.1, 3.0, 1.0)
+    assert rw().pass_width == 0.0
     with pytest.raises(ValueError, match="--pass-coef"):
         rw(pass_coef=-1.0)
 
