@@ -353,7 +353,26 @@ _WORKER: dict = {}
 """A worker process's actor and settings (``_init_worker``)."""
 
 
+def exit_with_parent(poll_s: float = 1.0) -> None:
+    """In a worker process: exit as soon as the process that started it is gone (killed by any
+    signal, SIGKILL included, so it never ran its pool's shutdown). A daemon thread polls the
+    parent's pid every ``poll_s`` seconds; without it an interrupted ``--workers`` run leaves its
+    workers running their episodes to the end."""
+    import os
+    import threading
+    import time
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _init_worker(policy: PolicySpec, cfg: Config, robot: RobotParams, options: dict) -> None:
+    exit_with_parent()
     _WORKER.update(actor=make_bullet_actor(policy, cfg), cfg=cfg, robot=robot, options=options)
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import math
 
 import jax
@@ -419,3 +420,62 @@ def test_bullet_results_in_worker_processes_equal_one_process(tiny_ckpt):
     assert one["control_steps"] == two["control_steps"] > 0
     with pytest.raises(EvalError, match="workers"):
         bullet_results(policy, cfg, scenes, 0, workers=0)
+
+
+_ORPHAN_SCRIPT = '''
+import multiprocessing as mp, pathlib, sys, time
+
+def child(ready, watch):
+    if watch:
+        from pybullet_check.eval import exit_with_parent
+        exit_with_parent(0.05)
+    pathlib.Path(ready).write_text("ready")
+    time.sleep(120)
+
+if __name__ == "__main__":
+    p = mp.get_context("spawn").Process(target=child, args=(sys.argv[1], sys.argv[2] == "1"))
+    p.start()
+    print(p.pid, flush=True)
+    time.sleep(120)
+'''
+
+
+@pytest.mark.parametrize("watch", [True, False])
+def test_a_worker_exits_when_its_parent_is_killed(tmp_path, watch):
+    """A spawned worker with ``exit_with_parent`` is gone within seconds of its parent's SIGKILL
+    (the case of an interrupted ``--workers`` run); without it (the control) it lives on."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    script, ready = tmp_path / "orphan.py", tmp_path / "ready"
+    script.write_text(_ORPHAN_SCRIPT)
+    root = str(Path(__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
+    parent = subprocess.Popen([sys.executable, str(script), str(ready), "1" if watch else "0"],
+                              stdout=subprocess.PIPE, text=True, env=env)
+    child = int(parent.stdout.readline())
+    t0 = time.time()
+    while not ready.exists() and time.time() - t0 < 60:
+        time.sleep(0.05)
+    assert ready.exists()
+    parent.send_signal(signal.SIGKILL)
+    parent.wait()
+
+    def alive() -> bool:
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            return False
+        with open(f"/proc/{child}/stat") as f:  # an exited, unreaped child is a zombie
+            return f.read().split(")")[-1].split()[0] != "Z"
+
+    t0 = time.time()
+    while alive() and time.time() - t0 < 5:
+        time.sleep(0.05)
+    try:
+        assert alive() != watch
+    finally:
+        if alive():
+            os.kill(child, signal.SIGKILL)
