@@ -1,6 +1,9 @@
 """Do the robots of a circle swap share a passing convention? For each agent-trial of a
 ``layout="circle"`` protocol, the signed lateral offset of the robot from its straight start-goal
-line at the moment it passes closest to the centre (positive = to its left).
+line at the moment it passes closest to the centre (positive = to its left), and the same offset
+where it first comes within ``--pre-radius`` of the centre, before the meeting: a robot that
+collides at the meeting stops near the centre, which pulls its closest-point offset towards 0,
+so the first figure is partly an effect of the outcome; the second is not.
 
     python scripts/passing_side.py CKPT [CKPT ...] [--protocol table2-orig] [--episodes 8] [--seed 3]
 
@@ -35,15 +38,33 @@ def lateral_offsets(paths: np.ndarray, starts: np.ndarray, goals: np.ndarray) ->
     return (d[:, 0] * at[:, 1] - d[:, 1] * at[:, 0]) / np.linalg.norm(d, axis=-1)
 
 
-def passing_side(ckpt: str, protocol: str = "table2-orig", episodes: int = 8, seed: int = 3) -> dict:
+def offsets_entering(paths: np.ndarray, starts: np.ndarray, goals: np.ndarray, radius: float) -> np.ndarray:
+    """(A,) signed offsets (left +) from each start-goal line at the first step each path (T, A, 2)
+    is within ``radius`` of the origin; NaN for a robot that never gets that close."""
+    d = goals - starts
+    inside = np.linalg.norm(paths, axis=-1) <= radius  # (T, A)
+    k = np.argmax(inside, axis=0)
+    at = paths[k, np.arange(paths.shape[1])] - starts
+    off = (d[:, 0] * at[:, 1] - d[:, 1] * at[:, 0]) / np.linalg.norm(d, axis=-1)
+    return np.where(inside.any(axis=0), off, np.nan)
+
+
+def passing_side(ckpt: str, protocol: str = "table2-orig", episodes: int = 8, seed: int = 3,
+                 pre_radius: float = 3.0) -> dict:
     layout = preset(get_protocol(protocol).preset).world.layout  # checked before any evaluation
     if layout != "circle":
         raise SystemExit(f"error: protocol {protocol!r} is not a circle swap (layout {layout!r})")
     r = evaluate_policy(ckpt, protocol, episodes, seed, trajectories=episodes)
-    off = np.concatenate([lateral_offsets(np.asarray(t["path"]), np.asarray(t["scene"].start_pos),
-                                          np.asarray(t["scene"].goal)) for t in r["trajectories"]])
+    arrays = [(np.asarray(t["path"]), np.asarray(t["scene"].start_pos), np.asarray(t["scene"].goal))
+              for t in r["trajectories"]]
+    off = np.concatenate([lateral_offsets(*a) for a in arrays])
+    pre = np.concatenate([offsets_entering(*a, pre_radius) for a in arrays])
+    pre = pre[np.isfinite(pre)]
     return {"checkpoint": ckpt, "SR": r["SR"], "trials": int(off.size), "left_share": float((off > 0).mean()),
-            "median_abs_offset_m": float(np.median(np.abs(off))), "mean_offset_m": float(off.mean())}
+            "median_abs_offset_m": float(np.median(np.abs(off))), "mean_offset_m": float(off.mean()),
+            "pre_radius_m": pre_radius, "pre_trials": int(pre.size),
+            "pre_left_share": float((pre > 0).mean()) if pre.size else float("nan"),
+            "pre_mean_offset_m": float(pre.mean()) if pre.size else float("nan")}
 
 
 @dataclass(frozen=True)
@@ -58,6 +79,8 @@ class PassingSideConfig:
     """episodes per checkpoint"""
     seed: int = 3
     """evaluation seed (a screening seed, not the tables' 0)"""
+    pre_radius: float = 3.0
+    """m from the centre: where the offset before the meeting is read"""
 
 
 def main(argv=None) -> int:
@@ -66,12 +89,16 @@ def main(argv=None) -> int:
     if missing or not args.checkpoint:
         print(f"error: checkpoint(s) {missing or '(none given)'} do not exist", file=sys.stderr)
         return 2
-    print("| checkpoint | SR % | passing to the left % | median abs offset (m) | mean offset (m) |")
-    print("|---|---|---|---|---|")
+    if not args.pre_radius > 0:
+        print(f"error: pre_radius = {args.pre_radius!r} is invalid; allowed: > 0", file=sys.stderr)
+        return 2
+    print("| checkpoint | SR % | passing to the left % | median abs offset (m) | mean offset (m) | "
+          f"left at {args.pre_radius:g} m % | mean offset at {args.pre_radius:g} m (m) |")
+    print("|---|---|---|---|---|---|---|")
     for c in args.checkpoint:
-        r = passing_side(c, args.protocol, args.episodes, args.seed)
+        r = passing_side(c, args.protocol, args.episodes, args.seed, args.pre_radius)
         print(f"| {c} | {r['SR']:.1f} | {100 * r['left_share']:.0f} | {r['median_abs_offset_m']:.2f} | "
-              f"{r['mean_offset_m']:+.2f} |")
+              f"{r['mean_offset_m']:+.2f} | {100 * r['pre_left_share']:.0f} | {r['pre_mean_offset_m']:+.2f} |")
     return 0
 
 

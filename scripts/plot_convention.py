@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lstp_jax.cli import parse  # noqa: E402
 
-ROW = re.compile(r"^\| (\S+) \| ([\d.]+) \| (\d+) \| ([\d.]+) \| ([+-]?[\d.]+) \|$")
+ROW = re.compile(r"^\| (\S+) \| ([\d.]+) \| (\d+) \| ([\d.]+) \| ([+-]?[\d.]+) \|(?: [^|]* \|)*$")  # + later columns
 
 
 def read_tables(paths) -> list[dict]:

@@ -221,7 +221,7 @@ def test_passing_side_offsets_closed_form(capsys):
     """scripts/passing_side.py: a robot crossing from (5, 0) to (-5, 0) through (0, -1) passes 1 m to
     its left, one through (0, 0.5) 0.5 m to its right; a missing checkpoint exits 2."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-    from passing_side import lateral_offsets, main, passing_side
+    from passing_side import lateral_offsets, main, offsets_entering, passing_side
     t = np.linspace(0.0, 1.0, 101)[:, None]
     bump = np.sin(np.pi * t)
     a = np.concatenate([5 - 10 * t, -1.0 * bump], -1)
@@ -229,6 +229,13 @@ def test_passing_side_offsets_closed_form(capsys):
     paths = np.stack([a, b], 1)  # (T, A, 2)
     starts, goals = np.array([[5.0, 0.0], [5.0, 0.0]]), np.array([[-5.0, 0.0], [-5.0, 0.0]])
     np.testing.assert_allclose(lateral_offsets(paths, starts, goals), [1.0, -0.5], atol=1e-9)
+    # before the meeting: a straight path 1 m to the left enters 3 m at an offset of exactly +1;
+    # one that stays 4 m out never enters (NaN)
+    straight = np.concatenate([5 - 10 * t, -np.ones_like(t)], -1)
+    wide = np.concatenate([5 - 10 * t, -4.0 * np.ones_like(t)], -1)
+    got = offsets_entering(np.stack([straight, wide], 1), starts, goals, 3.0)
+    assert got[0] == pytest.approx(1.0, abs=1e-9) and np.isnan(got[1])
+    assert offsets_entering(paths, starts, goals, 3.0)[0] == pytest.approx(np.sin(np.pi * 0.21), abs=1e-9)  # t = 0.21: r = 2.96 m
     assert main(["nowhere/ckpt"]) == 2 and "do not exist" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="not a circle swap"):  # refused before any evaluation
         passing_side("nowhere/ckpt", "table1")
@@ -283,7 +290,8 @@ def test_plot_convention_reads_passing_tables(tmp_path, capsys):
     t = tmp_path / "p.txt"
     t.write_text("| checkpoint | SR % | passing to the left % | median abs offset (m) | mean offset (m) |\n"
                  "|---|---|---|---|---|\n| runs/a | 40.0 | 50 | 1.00 | +0.50 |\n"
-                 "| runs/a/checkpoints/step_000000010 | 60.0 | 10 | 2.00 | -1.50 |\n| runs/b | 80.0 | 90 | 2.50 | +2.50 |\n")
+                 "| runs/a/checkpoints/step_000000010 | 60.0 | 10 | 2.00 | -1.50 |\n"
+                 "| runs/b | 80.0 | 90 | 2.50 | +2.50 | 85 | +1.20 |\n")  # the later columns (offset at 3 m)
     rows = read_tables([t])
     assert [r["SR"] for r in rows] == [40.0, 60.0, 80.0] and rows[1]["mean_offset_m"] == -1.5
     out = tmp_path / "f.png"
