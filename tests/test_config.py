@@ -44,6 +44,7 @@ def test_unknown_preset():
     ("lidar", "dropout", 1.5, "lidar.dropout"),
     ("reward", "obstacle_reward", "fancy", "reward.obstacle_reward"),
     ("robot", "dt", float("nan"), "robot.dt"),
+    ("reward", "pass_width", -0.5, "reward.pass_width"),
 ])
 def test_invalid_values_name_the_field(group, field, value, msg):
     with pytest.raises(ValueError, match=msg.replace(".", r"\.")):
