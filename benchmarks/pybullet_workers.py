@@ -10,7 +10,6 @@ core of its own.
 """
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -23,7 +22,7 @@ import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from lstp_jax.cli import parse  # noqa: E402
+from lstp_jax.cli import parse, write_json  # noqa: E402
 from pybullet_check import eval as pe  # noqa: E402
 
 
@@ -79,10 +78,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"| 1 | {t1:.1f} | 1.00 | |")
     print(f"| {a.workers} | {tw:.1f} | {t1 / tw:.2f} | {'yes' if same else 'NO'} |")
     if a.json:
-        Path(a.json).write_text(json.dumps({"checkpoint": a.checkpoint, "protocol": a.protocol, "episodes": a.episodes,
-                                            "seed": a.seed, "workers": a.workers, "wall_s_one": t1, "wall_s_workers": tw,
-                                            "speedup": t1 / tw, "same_results": same,
-                                            "control_steps": r1["control_steps"], "load_average": list(load)}, indent=1))
+        write_json(a.json, {"checkpoint": a.checkpoint, "protocol": a.protocol, "episodes": a.episodes,
+                            "seed": a.seed, "workers": a.workers, "wall_s_one": t1, "wall_s_workers": tw,
+                            "speedup": t1 / tw, "same_results": same,
+                            "control_steps": r1["control_steps"], "load_average": list(load)})
     return 0 if same else 1
 
 

@@ -76,11 +76,11 @@ def passing_penalty(pos: jax.Array, yaw: jax.Array, vel_world: jax.Array, rw: Re
     uu = jnp.sum(u * u, -1)
     miss = p - (pu / jnp.maximum(uu, 1e-12))[..., None] * u  # j relative to i at the closest approach
     left_of_line = head[..., 0] * miss[..., 1] - head[..., 1] * miss[..., 0]  # signed, left +
-    right = left_of_line < rw.pass_width
+    priced_side = left_of_line < rw.pass_width  # on the right, or too narrowly on the left
     ahead = jnp.sum(p * head, -1) > 0.0
     near = jnp.sum(p * p, -1) < rw.pass_distance ** 2
     other = ~jnp.eye(a, dtype=bool)
     if mask is not None:
         other = other & mask[None, :]
-    count = jnp.sum(other & near & ahead & (pu < 0.0) & (uu > 1e-12) & right, axis=-1)
+    count = jnp.sum(other & near & ahead & (pu < 0.0) & (uu > 1e-12) & priced_side, axis=-1)
     return -rw.pass_coef * count.astype(jnp.float32)

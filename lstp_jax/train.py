@@ -86,7 +86,7 @@ class TrainConfig:
     for (0.1 per robot within 3 m that would pass less than 1 m to the left)"""
     pass_coef: Optional[float] = None
     """the right-hand passing norm's weight per step (``RewardConfig.pass_coef``); None: the reward
-    calibration's (0 except ``calibrated-rh``)"""
+    calibration's (0 except ``calibrated-rh`` and ``calibrated-rh-wide``)"""
     proximity_coef: Optional[float] = None
     """the proximity term's weight per step (``RewardConfig.proximity_coef``, SPEC §5: 0.03): the price
     of driving within ``proximity_distance`` of an obstacle or robot; None: the reward calibration's

@@ -29,24 +29,26 @@ from lstp_jax.evaluate import evaluate_policy  # noqa: E402
 from lstp_jax.protocols import get_protocol  # noqa: E402
 
 
+def signed_offsets(points: np.ndarray, starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """(A,) signed distances (left +) of each point (A, 2) from its robot's start-goal line."""
+    d = goals - starts
+    at = points - starts
+    return (d[:, 0] * at[:, 1] - d[:, 1] * at[:, 0]) / np.linalg.norm(d, axis=-1)
+
+
 def lateral_offsets(paths: np.ndarray, starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
     """(A,) signed offsets (left +) from each start-goal line where each path (T, A, 2) comes
     closest to the origin."""
-    d = goals - starts
     k = np.argmin(np.linalg.norm(paths, axis=-1), axis=0)  # (A,) the step closest to the centre
-    at = paths[k, np.arange(paths.shape[1])] - starts
-    return (d[:, 0] * at[:, 1] - d[:, 1] * at[:, 0]) / np.linalg.norm(d, axis=-1)
+    return signed_offsets(paths[k, np.arange(paths.shape[1])], starts, goals)
 
 
 def offsets_entering(paths: np.ndarray, starts: np.ndarray, goals: np.ndarray, radius: float) -> np.ndarray:
     """(A,) signed offsets (left +) from each start-goal line at the first step each path (T, A, 2)
     is within ``radius`` of the origin; NaN for a robot that never gets that close."""
-    d = goals - starts
     inside = np.linalg.norm(paths, axis=-1) <= radius  # (T, A)
     k = np.argmax(inside, axis=0)
-    at = paths[k, np.arange(paths.shape[1])] - starts
-    off = (d[:, 0] * at[:, 1] - d[:, 1] * at[:, 0]) / np.linalg.norm(d, axis=-1)
-    return np.where(inside.any(axis=0), off, np.nan)
+    return np.where(inside.any(axis=0), signed_offsets(paths[k, np.arange(paths.shape[1])], starts, goals), np.nan)
 
 
 def passing_side(ckpt: str, protocol: str = "table2-orig", episodes: int = 8, seed: int = 3,
