@@ -91,6 +91,10 @@ class TrainConfig:
     """the proximity term's weight per step (``RewardConfig.proximity_coef``, SPEC §5: 0.03): the price
     of driving within ``proximity_distance`` of an obstacle or robot; None: the reward calibration's
     (the spec's 0.03 in every calibration). Scaled by --step-reward-hz like the spec's value"""
+    r_collision: Optional[float] = None
+    """the price of a collision (``RewardConfig.r_collision``, SPEC §5: -2); None: the reward
+    calibration's (-10 in every calibration but ``paper``). Not scaled by --step-reward-hz: it is paid
+    once per collision"""
     curriculum_signal: Literal["episodes", "trials"] = "episodes"
     """what the rolling success rate counts. episodes: arrivals / (arrivals + collisions), each
     local-replay restore counted as a failure; trials: whole agent-trials, a clean arrival (no
@@ -195,6 +199,9 @@ class TrainConfig:
         need(self.proximity_coef is None or (isinstance(self.proximity_coef, (int, float))
                                              and math.isfinite(self.proximity_coef) and self.proximity_coef >= 0),
              "proximity_coef", self.proximity_coef, "None or a finite number >= 0")
+        need(self.r_collision is None or (isinstance(self.r_collision, (int, float))
+                                          and math.isfinite(self.r_collision) and self.r_collision <= 0),
+             "r_collision", self.r_collision, "None or a finite number <= 0")
         need(self.reward_calibration in REWARD_CALIBRATIONS, "reward_calibration", self.reward_calibration,
              ", ".join(REWARD_CALIBRATIONS))
         need(self.warm_start in ("none", "dagger"), "warm_start", self.warm_start, "none, dagger")
@@ -231,6 +238,8 @@ class TrainConfig:
             reward["pass_coef"] = self.pass_coef
         if self.proximity_coef is not None:
             reward["proximity_coef"] = self.proximity_coef
+        if self.r_collision is not None:
+            reward["r_collision"] = self.r_collision
         if self.step_reward_hz > 0:
             k = self.step_reward_hz / self.control_hz
             prox = reward.get("proximity_coef", base.reward.proximity_coef)

@@ -25,6 +25,10 @@ Rows (``ROWS``; the first, ``recipe``, is the reference every other row is compa
   (SPEC §5: 0.03 per step, ``--proximity-coef``) at 0.1 or 0.3, so that side clearance is priced
   before contact (docs/training-log.md, attempt 20: 88 % of the recipe's obstacle collisions are
   side swipes at > 0.8 m/s).
+* ``collision-20``, ``gamma-0.995``: candidates: the collision priced at -20 instead of the
+  recipe's -10 (``--r-collision``; the one setting whose reversion replicated, -19.8 SR points
+  for -2); the discount 0.995 instead of 0.99 (``--ppo.gamma``), a 13 s horizon at 15 Hz for
+  the long detours where the recipe's traps are (docs/training-log.md, session 11's anatomy).
 
 Each run trains with ``lstp_jax.train.train`` into ``OUT/ROW-sSEED`` on ``--stages`` (default the
 curriculum's single-robot stages: at this budget a run would not reach the multi-robot stage) and
@@ -77,6 +81,8 @@ ROWS: dict[str, tuple[str, object]] = {
     "dagger": ("+ the planner expert's DAgger warm start", _set(warm_start="dagger")),
     "clearance-0.1": ("proximity term 0.1 per step instead of 0.03", _set(proximity_coef=0.1)),
     "clearance-0.3": ("proximity term 0.3 per step instead of 0.03", _set(proximity_coef=0.3)),
+    "collision-20": ("collision -20 instead of -10", _set(r_collision=-20.0)),
+    "gamma-0.995": ("discount 0.995 (13 s at 15 Hz) instead of 0.99 (6.7 s)", _ppo(gamma=0.995)),
 }
 """Row name -> (what it changes against ``recipe``, a ``TrainConfig -> TrainConfig`` change)."""
 

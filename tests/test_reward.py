@@ -241,3 +241,19 @@ def test_proximity_coef_flag_overrides_the_calibration_and_scales_with_the_rate(
     for bad in (-0.1, float("nan")):
         with pytest.raises(ValueError, match="--proximity-coef"):
             rw(proximity_coef=bad)
+
+
+def test_r_collision_flag_overrides_the_calibration_and_is_not_scaled():
+    """``--r-collision`` replaces the calibration's collision price (paper -2, calibrated -10),
+    leaves the other constants alone, is paid once so --step-reward-hz leaves it as given, and a
+    positive or NaN price is refused with the flag's name."""
+    import dataclasses
+    from lstp_jax.train import TrainConfig
+    rw = lambda **kw: dataclasses.replace(TrainConfig(), **kw).validate().env_config("single-30").reward
+    assert rw().r_collision == -2.0 and rw(reward_calibration="calibrated").r_collision == -10.0
+    r = rw(reward_calibration="calibrated", r_collision=-20.0)
+    assert (r.r_collision, r.proximity_coef, r.w_goal) == (-20.0, pytest.approx(0.03), 3.5)
+    assert rw(r_collision=-20.0, step_reward_hz=60.0, control_hz=15.0).r_collision == -20.0
+    for bad in (1.0, float("nan")):
+        with pytest.raises(ValueError, match="--r-collision"):
+            rw(r_collision=bad)

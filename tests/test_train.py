@@ -346,7 +346,8 @@ def test_ablation_rows_change_one_setting_each(monkeypatch, capsys):
     assert ref.recipe == "lstp-nav-ppo" and ref.stages == cfg.stages and ref.total_steps == 1000
     expect = {"constant-lr": {"ppo"}, "paper-reward": {"reward_calibration"}, "episode-signal": {"curriculum_signal"},
               "no-stagger": {"stagger_resets"}, "16-envs": {"num_envs", "ppo"}, "log-std-0": {"init_log_std"},
-              "dagger": {"warm_start"}, "clearance-0.1": {"proximity_coef"}, "clearance-0.3": {"proximity_coef"}}
+              "dagger": {"warm_start"}, "clearance-0.1": {"proximity_coef"}, "clearance-0.3": {"proximity_coef"},
+              "collision-20": {"r_collision"}, "gamma-0.995": {"ppo"}}
     assert set(expect) | {"recipe"} == set(ab.ROWS)
     for name, fields in expect.items():
         c = ab.row_config(name, cfg, 0)
@@ -355,6 +356,9 @@ def test_ablation_rows_change_one_setting_each(monkeypatch, capsys):
     assert ab.row_config("constant-lr", cfg, 0).ppo.kl_adaptive_lr is False and ref.ppo.kl_adaptive_lr
     assert ab.row_config("16-envs", cfg, 1).ppo.rollout_len == 256 and ab.row_config("16-envs", cfg, 1).seed == 1
     assert ab.row_config("clearance-0.3", cfg, 0).env_config("single-30").reward.proximity_coef == pytest.approx(0.3)
+    assert ab.row_config("collision-20", cfg, 0).env_config("single-30").reward.r_collision == -20.0
+    assert ref.env_config("single-30").reward.r_collision == -10.0
+    assert ab.row_config("gamma-0.995", cfg, 0).ppo.gamma == 0.995 and ref.ppo.gamma == 0.99
     warm = ab.row_config("recipe", dataclasses.replace(cfg, init_params="checkpoints/lstp", stages=("multi-10-swap",)), 0)
     assert (warm.init_params, warm.stages, warm.preset) == ("checkpoints/lstp", ("multi-10-swap",), "multi-10-swap")
     with pytest.raises(ValueError, match="unknown"):
