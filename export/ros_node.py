@@ -46,6 +46,7 @@ pyenv one) import the Debian packages' rospy.
 from __future__ import annotations
 
 import math
+import signal
 import sys
 import threading
 import time
@@ -333,7 +334,14 @@ def main(argv: list[str] | None = None) -> int:
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import LaserScan
 
-    rospy.init_node("lstp_nav", argv=sys.argv if argv is None else argv)
+    # rospy's own SIGINT handler runs the shutdown hooks inside the signal handler, on the main
+    # thread: if the signal lands while the main loop holds ``lock``, a hook that takes it deadlocks
+    # and every later SIGINT is ignored (seen under load). So a signal only asks the loop to stop;
+    # the loop sends the final zero Twist and then shuts rospy down itself.
+    rospy.init_node("lstp_nav", argv=sys.argv if argv is None else argv, disable_signals=True)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
     logf = {"info": rospy.loginfo, "warn": rospy.logwarn, "error": rospy.logerr}
     log = lambda level, msg: logf[level](msg)  # noqa: E731
     p = NodeParams.from_rospy(rospy)
@@ -347,6 +355,7 @@ def main(argv: list[str] | None = None) -> int:
     closing = threading.Event()
 
     def publish(d: Decision, final: bool = False) -> None:
+        """Under ``lock``, so that nothing is sent after the final zero Twist."""
         if d.publish and (final or not closing.is_set()):
             t = Twist()
             t.linear.x, t.angular.z = float(d.v), float(d.w)
@@ -356,9 +365,7 @@ def main(argv: list[str] | None = None) -> int:
         with lock:
             core.on_scan(rospy.get_time(), m.ranges, m.angle_min, m.angle_increment, m.range_min, m.range_max)
             if p.trigger == "scan":
-                d = core.tick(rospy.get_time())
-        if p.trigger == "scan":
-            publish(d)
+                publish(core.tick(rospy.get_time()))
 
     def on_odom(m: Odometry) -> None:
         q = m.pose.pose.orientation
@@ -371,11 +378,17 @@ def main(argv: list[str] | None = None) -> int:
         with lock:
             core.on_goal(rospy.get_time(), m.pose.position.x, m.pose.position.y, m.header.frame_id)
 
-    def on_shutdown() -> None:  # a client hook: runs before rospy stops the publishers
-        closing.set()
+    def send_final_zero() -> None:
+        """Stop the robot: no other Twist after this zero one."""
         with lock:
+            if closing.is_set():
+                return
+            closing.set()
             publish(core.zero(), final=True)
         time.sleep(0.2)  # let the publisher thread send it
+
+    def on_shutdown() -> None:  # a client hook (rosnode kill, master gone): runs before rospy stops
+        send_final_zero()         # the publishers; never on the main thread while it holds ``lock``
 
     rospy.on_shutdown(on_shutdown)
     rospy.Subscriber(p.scan_topic, LaserScan, on_scan, queue_size=1, tcp_nodelay=True)
@@ -387,15 +400,17 @@ def main(argv: list[str] | None = None) -> int:
                   f"{core.arrival_radius:.3f} m, timeouts scan {core.scan_timeout:.2f} s odom "
                   f"{core.odom_timeout:.2f} s; {p.scan_topic} + {p.odom_topic} + {p.goal_topic} -> {p.cmd_topic}")
     r = rospy.Rate(rate)
-    while not rospy.is_shutdown():
+    while not rospy.is_shutdown() and not stop.is_set():
         with lock:
             d = core.tick(rospy.get_time(), act=p.trigger == "timer")
-        if p.trigger == "timer" or d.stopped:
-            publish(d)
+            if p.trigger == "timer" or d.stopped:
+                publish(d)
         try:
             r.sleep()
         except rospy.ROSInterruptException:
             break
+    send_final_zero()
+    rospy.signal_shutdown("interrupted" if stop.is_set() else "shut down")
     return 0
 
 

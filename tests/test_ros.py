@@ -202,13 +202,11 @@ def test_node_twist_equals_policy_and_stops(ros_env, policy_dir, policy, tmp_pat
                                 "--out", str(tmp_path / "probe.json")], cwd=ROOT, env=ros_env,
                                capture_output=True, text=True, timeout=120)
         assert probe.returncode == 0, probe.stdout + probe.stderr + (tmp_path / "node.log").read_text()
-        try:
-            node.wait(30)  # the probe's last phase interrupted it
-        except subprocess.TimeoutExpired:
-            # under load the probe's SIGINT was seen to be lost (the node then runs on and idles);
-            # a second one must still end it cleanly, with exit status 0 (asserted below)
-            node.send_signal(signal.SIGINT)
-            node.wait(30)
+        # the probe's last phase interrupted it: that one SIGINT must end it. (Before the node
+        # handled signals itself, rospy ran its shutdown hook inside the signal handler; a SIGINT
+        # that landed while the main loop held the node's lock deadlocked it, and under load the
+        # suite saw the node run on after two SIGINTs.)
+        node.wait(30)
     finally:
         _stop(node)
     log = (tmp_path / "node.log").read_text()
