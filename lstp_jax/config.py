@@ -121,6 +121,14 @@ class RewardConfig:
     """m, the margin the passing norm asks for: a robot ahead is priced unless its closest-approach
     point lies at least this far to the left of the robot's heading line (0: any point on the left
     passes; > 0 also prices a narrow pass on the left, so the convention it asks for is wide)"""
+    corridor_coef: float = 0.0
+    """swept-corridor price (not in the paper; 0 = off): up to -corridor_coef per step, rising
+    linearly as the time until the robot's body, driving straight on at its forward speed, comes
+    within ``corridor_margin`` of a scanned point falls below ``corridor_horizon``. Zero when the
+    robot stands or nothing lies in its path, so it prices passing close at speed, not being near
+    clutter (``reward.corridor_penalty``; docs/training-log.md, session 13)"""
+    corridor_margin: float = 0.1  # m beyond the body radius
+    corridor_horizon: float = 1.0  # s
 
 
 REWARD_CALIBRATIONS: dict[str, dict] = {
@@ -309,6 +317,9 @@ class Config:
         nonneg(rw.pass_coef, "reward.pass_coef")
         pos(rw.pass_distance, "reward.pass_distance")
         nonneg(rw.pass_width, "reward.pass_width")
+        nonneg(rw.corridor_coef, "reward.corridor_coef")
+        nonneg(rw.corridor_margin, "reward.corridor_margin")
+        pos(rw.corridor_horizon, "reward.corridor_horizon")
         need(isinstance(rp.buffer_len, int) and rp.buffer_len >= 1, "replay.buffer_len", rp.buffer_len,
              "an integer >= 1")
         need(isinstance(rp.max_collisions, int) and rp.max_collisions >= 0, "replay.max_collisions",

@@ -419,6 +419,9 @@ class NavEnv:
             v_world = world_velocity(mid.vel, jnp.zeros_like(yaw), yaw)
             norm = reward_mod.passing_penalty(pos, yaw, v_world, rw)
             r = r + jnp.where(arrived | collided, 0.0, norm)
+        if rw.corridor_coef > 0:  # the optional swept-corridor price (not on the arrival / collision steps)
+            swept = reward_mod.corridor_penalty(z, mid.vel[:, 0], cfg.lidar, rw, rb.radius)
+            r = r + jnp.where(arrived | collided, 0.0, swept)
         r = jnp.where(active, r, 0.0)
         dist_next = jnp.linalg.norm(goal - pos, axis=-1)
 

@@ -1,5 +1,5 @@
 """Goal, heading-stability (HS) and conventional obstacle rewards (SPEC §5), and the optional
-right-hand passing norm (not in the paper; off by default)."""
+right-hand passing norm and swept-corridor price (not in the paper; off by default)."""
 from __future__ import annotations
 
 import jax
@@ -84,3 +84,24 @@ def passing_penalty(pos: jax.Array, yaw: jax.Array, vel_world: jax.Array, rw: Re
         other = other & mask[None, :]
     count = jnp.sum(other & near & ahead & (pu < 0.0) & (uu > 1e-12) & priced_side, axis=-1)
     return -rw.pass_coef * count.astype(jnp.float32)
+
+
+def corridor_penalty(z: jax.Array, speed: jax.Array, lidar: LidarConfig, rw: RewardConfig,
+                     radius: float) -> jax.Array:
+    """The swept-corridor price: -corridor_coef * max over beams of clip(1 - s / (speed * horizon),
+    0, 1), where s is the distance the robot, driving straight along its heading, covers until its
+    body (a disk of ``radius``) comes within ``corridor_margin`` of the beam's return point (0 when
+    it already is; no price for a point the inflated body would not touch, or a max-range reading).
+
+    z (A, B) ranges, speed (A,) forward speed (m/s). Returns (A,) <= 0; 0 when the coefficient is 0
+    or the robot stands."""
+    ang = beam_angles(lidar)
+    x, y = z * jnp.cos(ang), z * jnp.sin(ang)
+    reach = radius + rw.corridor_margin
+    half = jnp.sqrt(jnp.maximum(reach ** 2 - y ** 2, 0.0))  # half-chord of the inflated disk at |y|
+    hit = (jnp.abs(y) < reach) & (x + half > 0.0) & (z < lidar.max_range)
+    s = jnp.maximum(x - half, 0.0)
+    look = jnp.maximum(speed, 0.0)[..., None] * rw.corridor_horizon
+    close = jnp.clip(1.0 - s / jnp.maximum(look, 1e-9), 0.0, 1.0)
+    close = jnp.where(hit & (look > 0.0), close, 0.0)
+    return -rw.corridor_coef * jnp.max(close, axis=-1)

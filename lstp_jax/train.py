@@ -91,6 +91,10 @@ class TrainConfig:
     """the proximity term's weight per step (``RewardConfig.proximity_coef``, SPEC §5: 0.03): the price
     of driving within ``proximity_distance`` of an obstacle or robot; None: the reward calibration's
     (the spec's 0.03 in every calibration). Scaled by --step-reward-hz like the spec's value"""
+    corridor_coef: Optional[float] = None
+    """the swept-corridor price's weight per step (``RewardConfig.corridor_coef``, not in the paper):
+    up to this much when the robot, at its speed, would come within 0.1 m of a scanned point within
+    1 s; None: the reward calibration's (0, off, in every calibration)"""
     r_collision: Optional[float] = None
     """the price of a collision (``RewardConfig.r_collision``, SPEC §5: -2); None: the reward
     calibration's (-10 in every calibration but ``paper``). Not scaled by --step-reward-hz: it is paid
@@ -199,6 +203,9 @@ class TrainConfig:
         need(self.proximity_coef is None or (isinstance(self.proximity_coef, (int, float))
                                              and math.isfinite(self.proximity_coef) and self.proximity_coef >= 0),
              "proximity_coef", self.proximity_coef, "None or a finite number >= 0")
+        need(self.corridor_coef is None or (isinstance(self.corridor_coef, (int, float))
+                                            and math.isfinite(self.corridor_coef) and self.corridor_coef >= 0),
+             "corridor_coef", self.corridor_coef, "None or a finite number >= 0")
         need(self.r_collision is None or (isinstance(self.r_collision, (int, float))
                                           and math.isfinite(self.r_collision) and self.r_collision <= 0),
              "r_collision", self.r_collision, "None or a finite number <= 0")
@@ -238,6 +245,8 @@ class TrainConfig:
             reward["pass_coef"] = self.pass_coef
         if self.proximity_coef is not None:
             reward["proximity_coef"] = self.proximity_coef
+        if self.corridor_coef is not None:
+            reward["corridor_coef"] = self.corridor_coef
         if self.r_collision is not None:
             reward["r_collision"] = self.r_collision
         if self.step_reward_hz > 0:

@@ -45,6 +45,8 @@ def test_unknown_preset():
     ("reward", "obstacle_reward", "fancy", "reward.obstacle_reward"),
     ("robot", "dt", float("nan"), "robot.dt"),
     ("reward", "pass_width", -0.5, "reward.pass_width"),
+    ("reward", "corridor_horizon", 0.0, "reward.corridor_horizon"),
+    ("reward", "corridor_margin", -0.1, "reward.corridor_margin"),
 ])
 def test_invalid_values_name_the_field(group, field, value, msg):
     with pytest.raises(ValueError, match=msg.replace(".", r"\.")):

@@ -257,3 +257,106 @@ def test_r_collision_flag_overrides_the_calibration_and_is_not_scaled():
     for bad in (1.0, float("nan")):
         with pytest.raises(ValueError, match="--r-collision"):
             rw(r_collision=bad)
+
+
+def _corridor_rw(coef=0.1, margin=0.1, horizon=1.0):
+    return preset("single-30").override(reward={"corridor_coef": coef, "corridor_margin": margin,
+                                                "corridor_horizon": horizon}).reward
+
+
+def _one_return(lidar, beam, rng_m):
+    z = np.full((1, lidar.beam_count), lidar.max_range, np.float32)
+    z[0, beam] = rng_m
+    return jnp.asarray(z)
+
+
+def test_corridor_price_closed_form(cfg):
+    """A return straight ahead at 1 m, radius 0.18 + margin 0.1: the inflated body reaches it after
+    s = 0.72 m, so at 1 m/s and a 1 s horizon the price is 0.1 (1 - 0.72); at 0.5 m/s nothing (0.72 m
+    is beyond 0.5 m); standing, nothing; a max-range scan, nothing. A return beside the path,
+    0.05 m outside the body, is already within the margin: the full price at any speed > 0. The
+    paper's constants have no such price."""
+    lidar, radius = cfg.lidar, cfg.robot.radius
+    rw = _corridor_rw()
+    ang = np.asarray(beam_angles(lidar))
+    ahead = int(np.argmin(np.abs(ang)))
+    z = _one_return(lidar, ahead, 1.0 / math.cos(ang[ahead]))  # x = 1 m exactly
+    y = math.tan(ang[ahead])
+    s = 1.0 - math.sqrt((radius + 0.1) ** 2 - y ** 2)
+    pen = lambda z, v: float(R.corridor_penalty(z, jnp.asarray([v], jnp.float32), lidar, rw, radius)[0])
+    assert pen(z, 1.0) == pytest.approx(-0.1 * (1.0 - s), abs=1e-6)
+    assert pen(z, 0.5) == 0.0 and pen(z, 0.0) == 0.0
+    assert pen(jnp.full((1, lidar.beam_count), lidar.max_range), 1.0) == 0.0
+    side = int(np.argmin(np.abs(ang - math.radians(80))))
+    rng_side = (radius + 0.05) / math.sin(ang[side])  # lateral 0.23 m, x ~ 0.04 m
+    assert pen(_one_return(lidar, side, rng_side), 0.3) == pytest.approx(-0.1, abs=1e-6)
+    assert preset("single-30").reward.corridor_coef == 0.0
+
+
+def test_corridor_price_against_a_brute_force_march(cfg):
+    """Random scans with a few returns and random speeds: march the robot's centre along its
+    heading in 0.1 mm steps over speed x horizon and find the first point where a return is within
+    radius + margin; the price 1 - s / (speed x horizon) from that march agrees with the closed form
+    to 2e-3 (the march's resolution)."""
+    lidar, radius = cfg.lidar, cfg.robot.radius
+    rw = _corridor_rw(coef=1.0, margin=0.15, horizon=1.2)
+    ang = np.asarray(beam_angles(lidar), np.float64)
+    rng = np.random.default_rng(5)
+    reach = radius + 0.15
+    nonzero = 0
+    for _ in range(150):
+        z = np.full(lidar.beam_count, lidar.max_range)
+        beams = rng.choice(lidar.beam_count, size=rng.integers(1, 6), replace=False)
+        z[beams] = rng.uniform(0.2, 2.0, beams.size)
+        v = rng.uniform(0.0, 1.0)
+        got = float(R.corridor_penalty(jnp.asarray(z[None], jnp.float32), jnp.asarray([v], jnp.float32),
+                                       lidar, rw, radius)[0])
+        pts = np.stack([z[beams] * np.cos(ang[beams]), z[beams] * np.sin(ang[beams])], -1)
+        look = v * 1.2
+        s = np.arange(0.0, look + 1e-4, 1e-4)
+        d = np.sqrt((pts[None, :, 0] - s[:, None]) ** 2 + pts[None, :, 1] ** 2)  # (steps, points)
+        within = np.any(d < reach, axis=1)
+        want = -(1.0 - s[np.argmax(within)] / look) if within.any() and look > 0 else 0.0
+        nonzero += want < 0
+        assert got == pytest.approx(want, abs=2e-3), (z[beams], beams, v)
+    assert nonzero > 30
+
+
+def test_corridor_price_enters_the_env_reward():
+    """One robot driving at an obstacle 0.5 m ahead: with the price on, its fourth step's reward is
+    lower than without by exactly ``corridor_penalty`` of the scan it took and the speed it reached."""
+    import jax
+    from lstp_jax.env import NavEnv
+    from lstp_jax.scenario import scene_from_dict
+    base = preset("single-30").without_noise()
+    rewards = []
+    for coef in (0.0, 0.2):
+        cfg = base.override(reward={"corridor_coef": coef})
+        d = {"arena": [10, 10], "obstacles": [{"shape": "cylinder", "x": 1.0, "y": 0.0, "yaw": 0.0}],
+             "agents": [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [0.0, 4.0]}]}
+        env = NavEnv(cfg, scene_from_dict(d, cfg))
+        state, _ = jax.jit(env.reset)(jax.random.PRNGKey(0))
+        step = jax.jit(env.step_command)
+        for k in range(4):  # up to speed
+            state, _, r, _, info = step(jax.random.PRNGKey(k), state, jnp.array([[1.0, 0.0]]))
+        assert not bool(info["collided"].any())
+        rewards.append(float(r[0]))
+        z, speed = state.frames[:, -1], state.vel[:, 0]
+    want = float(R.corridor_penalty(z, speed, base.lidar, base.override(reward={"corridor_coef": 0.2}).reward,
+                                    base.robot.radius)[0])
+    assert want < 0.0
+    assert rewards[1] - rewards[0] == pytest.approx(want, abs=1e-5)
+
+
+def test_corridor_coef_flag_reaches_every_stage_and_refuses_bad_values():
+    """``--corridor-coef`` sets the swept-corridor price in any calibration (off in all of them) and
+    a negative or NaN weight is refused with the flag's name."""
+    import dataclasses
+    from lstp_jax.train import TrainConfig
+    rw = lambda stage="single-30", **kw: dataclasses.replace(TrainConfig(), **kw).validate().env_config(stage).reward
+    assert rw().corridor_coef == 0.0 and rw(reward_calibration="calibrated").corridor_coef == 0.0
+    assert rw(corridor_coef=0.1).corridor_coef == 0.1 and rw("multi-10", corridor_coef=0.1).corridor_coef == 0.1
+    assert rw(reward_calibration="calibrated", corridor_coef=0.1).r_collision == -10.0
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="--corridor-coef"):
+            rw(corridor_coef=bad)
