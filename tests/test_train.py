@@ -161,7 +161,7 @@ def test_ship_a_selected_checkpoint_with_its_lineage(tmp_path):
     from ship_checkpoint import ship
     base = train(TrainConfig(**TINY, total_steps=16, out=str(tmp_path / "base")), command="python -m lstp_jax.train A")
     warm = train(TrainConfig(**TINY, total_steps=48, keep_checkpoints=5, out=str(tmp_path / "warm"),
-                             init_params=str(base)), command="python -m lstp_jax.train B")
+                             init_params=str(base), r_collision=-20.0), command="python -m lstp_jax.train B")
     dest = ship(warm, tmp_path / "ship", update=2)
     pol = checkpoint.load(dest)
     assert pol.meta["update"] == 2
@@ -171,6 +171,7 @@ def test_ship_a_selected_checkpoint_with_its_lineage(tmp_path):
     text = (dest / "TRAINING.md").read_text()
     assert text.index("python -m lstp_jax.train A") < text.index("python -m lstp_jax.train B")
     assert "update 2," in text and "went on to update 3" in text and "in all" in text
+    assert "collision price -20.0 (--r-collision)" in text and "--corridor-coef" not in text
     assert (dest / "warm_start_base_metrics.csv").is_file()
     # the shipped CSV stops at the shipped update (the run went on to 3)
     lines = (dest / "metrics.csv").read_text().splitlines()
