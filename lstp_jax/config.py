@@ -127,6 +127,10 @@ class RewardConfig:
     within ``corridor_margin`` of a scanned point falls below ``corridor_horizon``. Zero when the
     robot stands or nothing lies in its path, so it prices passing close at speed, not being near
     clutter (``reward.corridor_penalty``; docs/training-log.md, session 13)"""
+    time_coef: float = 0.0
+    """time price (not in the paper; 0 = off): -time_coef on every step that is not an arrival or a
+    collision, so standing still is no longer free (docs/training-log.md, attempt 22: a collision
+    at -20 turns into robots that freeze at their start)"""
     corridor_margin: float = 0.1  # m beyond the body radius
     corridor_horizon: float = 1.0  # s
 
@@ -318,6 +322,7 @@ class Config:
         pos(rw.pass_distance, "reward.pass_distance")
         nonneg(rw.pass_width, "reward.pass_width")
         nonneg(rw.corridor_coef, "reward.corridor_coef")
+        nonneg(rw.time_coef, "reward.time_coef")
         nonneg(rw.corridor_margin, "reward.corridor_margin")
         pos(rw.corridor_horizon, "reward.corridor_horizon")
         need(isinstance(rp.buffer_len, int) and rp.buffer_len >= 1, "replay.buffer_len", rp.buffer_len,

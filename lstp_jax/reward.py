@@ -52,11 +52,12 @@ def obstacle_reward(z: jax.Array, w_cmd: jax.Array, lidar: LidarConfig, rw: Rewa
 def reward(dist_prev: jax.Array, dist_now: jax.Array, z: jax.Array, w_cmd: jax.Array,
            arrived: jax.Array, collided: jax.Array, lidar: LidarConfig, rw: RewardConfig) -> jax.Array:
     """R = r_g + r_c per agent; only r_arrival on the arrival step; r_collision on collision.
+    Every other step also pays the optional time price -``time_coef`` (0 in the paper).
 
     ``dist_prev`` / ``dist_now``: the goal measure (``goal_measure``) before and after the step.
     """
     r_g = rw.w_goal * (dist_prev - dist_now)
-    r_c = jnp.where(collided, rw.r_collision, obstacle_reward(z, w_cmd, lidar, rw))
+    r_c = jnp.where(collided, rw.r_collision, obstacle_reward(z, w_cmd, lidar, rw) - rw.time_coef)
     return jnp.where(arrived, rw.r_arrival, r_g + r_c)
 
 

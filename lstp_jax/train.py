@@ -95,6 +95,10 @@ class TrainConfig:
     """the swept-corridor price's weight per step (``RewardConfig.corridor_coef``, not in the paper):
     up to this much when the robot, at its speed, would come within 0.1 m of a scanned point within
     1 s; None: the reward calibration's (0, off, in every calibration)"""
+    time_coef: Optional[float] = None
+    """the time price per step (``RewardConfig.time_coef``, not in the paper): paid on every step that
+    is not an arrival or a collision; None: the reward calibration's (0, off, in every calibration).
+    Scaled by --step-reward-hz like the spec's per-step terms"""
     r_collision: Optional[float] = None
     """the price of a collision (``RewardConfig.r_collision``, SPEC §5: -2); None: the reward
     calibration's (-10 in every calibration but ``paper``). Not scaled by --step-reward-hz: it is paid
@@ -206,6 +210,9 @@ class TrainConfig:
         need(self.corridor_coef is None or (isinstance(self.corridor_coef, (int, float))
                                             and math.isfinite(self.corridor_coef) and self.corridor_coef >= 0),
              "corridor_coef", self.corridor_coef, "None or a finite number >= 0")
+        need(self.time_coef is None or (isinstance(self.time_coef, (int, float))
+                                        and math.isfinite(self.time_coef) and self.time_coef >= 0),
+             "time_coef", self.time_coef, "None or a finite number >= 0")
         need(self.r_collision is None or (isinstance(self.r_collision, (int, float))
                                           and math.isfinite(self.r_collision) and self.r_collision <= 0),
              "r_collision", self.r_collision, "None or a finite number <= 0")
@@ -249,10 +256,13 @@ class TrainConfig:
             reward["corridor_coef"] = self.corridor_coef
         if self.r_collision is not None:
             reward["r_collision"] = self.r_collision
+        if self.time_coef is not None:
+            reward["time_coef"] = self.time_coef
         if self.step_reward_hz > 0:
             k = self.step_reward_hz / self.control_hz
             prox = reward.get("proximity_coef", base.reward.proximity_coef)
-            reward.update(hs_coef=base.reward.hs_coef * k, proximity_coef=prox * k)
+            reward.update(hs_coef=base.reward.hs_coef * k, proximity_coef=prox * k,
+                          time_coef=reward.get("time_coef", base.reward.time_coef) * k)
         c = base.override(reward=reward,
                                    robot={"dt": 1.0 / self.control_hz},
                                    episode={"max_steps": self.max_steps}, world=world,

@@ -29,6 +29,8 @@ Rows (``ROWS``; the first, ``recipe``, is the reference every other row is compa
   recipe's -10 (``--r-collision``; the one setting whose reversion replicated, -19.8 SR points
   for -2); the discount 0.995 instead of 0.99 (``--ppo.gamma``), a 13 s horizon at 15 Hz for
   the long detours where the recipe's traps are (docs/training-log.md, session 11's anatomy).
+* ``collision-20-time-0.05``: one change against ``collision-20`` (not against ``recipe``): a
+  time price of 0.05 per step (``--time-coef``), so that the robots that freeze at -20 pay for it.
 * ``corridor-0.1``: a candidate: the swept-corridor price (``--corridor-coef 0.1``,
   ``reward.corridor_penalty``), a price on side clearance that depends on the motion.
 
@@ -85,6 +87,7 @@ ROWS: dict[str, tuple[str, object]] = {
     "clearance-0.3": ("proximity term 0.3 per step instead of 0.03", _set(proximity_coef=0.3)),
     "collision-20": ("collision -20 instead of -10", _set(r_collision=-20.0)),
     "corridor-0.1": ("swept-corridor price up to 0.1 per step (margin 0.1 m, 1 s)", _set(corridor_coef=0.1)),
+    "collision-20-time-0.05": ("collision -20 and a time price of 0.05 per step", _set(r_collision=-20.0, time_coef=0.05)),
     "gamma-0.995": ("discount 0.995 (13 s at 15 Hz) instead of 0.99 (6.7 s)", _ppo(gamma=0.995)),
 }
 """Row name -> (what it changes against ``recipe``, a ``TrainConfig -> TrainConfig`` change)."""

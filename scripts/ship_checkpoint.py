@@ -89,7 +89,8 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
         if k in tc and tc[k] != spec_v:
             extra.append(f"{what} {tc[k]}" + (f" (spec {spec_v})" if spec_v is not None else ""))
     for k, what in (("r_collision", "collision price"), ("proximity_coef", "proximity term"),
-                    ("pass_coef", "passing norm"), ("corridor_coef", "swept-corridor price")):
+                    ("pass_coef", "passing norm"), ("corridor_coef", "swept-corridor price"),
+                    ("time_coef", "time price")):
         if tc.get(k) is not None:  # a reward override on top of the calibration (--r-collision, ...)
             extra.append(f"{what} {tc[k]} (--{k.replace('_', '-')})")
     if tuple(tc["stages"]) != ("single-5", "single-30", "multi-10"):

@@ -360,3 +360,28 @@ def test_corridor_coef_flag_reaches_every_stage_and_refuses_bad_values():
     for bad in (-0.1, float("nan")):
         with pytest.raises(ValueError, match="--corridor-coef"):
             rw(corridor_coef=bad)
+
+
+def test_time_price_on_every_step_but_arrival_and_collision(cfg):
+    """``time_coef`` lowers every ordinary step's reward by exactly its value and leaves the arrival
+    and collision steps alone; ``--time-coef`` reaches the stages, scales with --step-reward-hz and
+    refuses a negative price by name; the paper's constants have none."""
+    import dataclasses
+    from lstp_jax.train import TrainConfig
+    lidar = cfg.lidar
+    rng = np.random.default_rng(2)
+    z = jnp.asarray(rng.uniform(0.3, 4.0, (4, lidar.beam_count)), jnp.float32)
+    w = jnp.asarray(rng.uniform(-1, 1, 4), jnp.float32)
+    prev, now = jnp.asarray([3.0, 3.0, 3.0, 3.0]), jnp.asarray([2.9, 2.95, 3.0, 3.05])
+    arrived = jnp.asarray([False, True, False, False])
+    collided = jnp.asarray([False, False, True, False])
+    timed = cfg.override(reward={"time_coef": 0.05}).reward
+    diff = np.asarray(R.reward(prev, now, z, w, arrived, collided, lidar, timed)
+                      - R.reward(prev, now, z, w, arrived, collided, lidar, cfg.reward))
+    np.testing.assert_allclose(diff, [-0.05, 0.0, 0.0, -0.05], atol=1e-6)
+    assert cfg.reward.time_coef == 0.0
+    rw = lambda **kw: dataclasses.replace(TrainConfig(), **kw).validate().env_config("single-30").reward
+    assert rw(time_coef=0.05).time_coef == 0.05 and rw().time_coef == 0.0
+    assert rw(time_coef=0.05, step_reward_hz=60.0, control_hz=15.0).time_coef == pytest.approx(0.2)
+    with pytest.raises(ValueError, match="--time-coef"):
+        rw(time_coef=-0.01)

@@ -348,7 +348,8 @@ def test_ablation_rows_change_one_setting_each(monkeypatch, capsys):
     expect = {"constant-lr": {"ppo"}, "paper-reward": {"reward_calibration"}, "episode-signal": {"curriculum_signal"},
               "no-stagger": {"stagger_resets"}, "16-envs": {"num_envs", "ppo"}, "log-std-0": {"init_log_std"},
               "dagger": {"warm_start"}, "clearance-0.1": {"proximity_coef"}, "clearance-0.3": {"proximity_coef"},
-              "collision-20": {"r_collision"}, "gamma-0.995": {"ppo"}, "corridor-0.1": {"corridor_coef"}}
+              "collision-20": {"r_collision"}, "gamma-0.995": {"ppo"}, "corridor-0.1": {"corridor_coef"},
+              "collision-20-time-0.05": {"r_collision", "time_coef"}}
     assert set(expect) | {"recipe"} == set(ab.ROWS)
     for name, fields in expect.items():
         c = ab.row_config(name, cfg, 0)
