@@ -52,6 +52,10 @@ from .networks import POLICIES, make_network, network_kwargs, resolve_compute_dt
 from .ppo import PPOConfig, make_train, shard_runner
 
 
+REWARD_OVERRIDES = ("pass_coef", "proximity_coef", "corridor_coef", "r_collision", "time_coef")
+"""``TrainConfig`` fields that, when set, override the same ``RewardConfig`` field of the calibration."""
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Training command configuration (every field is a command-line flag)."""
@@ -204,17 +208,10 @@ class TrainConfig:
         need(self.devices >= 0, "devices", self.devices, ">= 0")
         need(self.pass_coef is None or (isinstance(self.pass_coef, (int, float)) and self.pass_coef >= 0),
              "pass_coef", self.pass_coef, "None or >= 0")
-        need(self.proximity_coef is None or (isinstance(self.proximity_coef, (int, float))
-                                             and math.isfinite(self.proximity_coef) and self.proximity_coef >= 0),
-             "proximity_coef", self.proximity_coef, "None or a finite number >= 0")
-        need(self.corridor_coef is None or (isinstance(self.corridor_coef, (int, float))
-                                            and math.isfinite(self.corridor_coef) and self.corridor_coef >= 0),
-             "corridor_coef", self.corridor_coef, "None or a finite number >= 0")
-        need(self.time_coef is None or (isinstance(self.time_coef, (int, float))
-                                        and math.isfinite(self.time_coef) and self.time_coef >= 0),
-             "time_coef", self.time_coef, "None or a finite number >= 0")
-        need(self.r_collision is None or (isinstance(self.r_collision, (int, float))
-                                          and math.isfinite(self.r_collision) and self.r_collision <= 0),
+        finite = lambda v, ok: v is None or (isinstance(v, (int, float)) and math.isfinite(v) and ok(v))  # noqa: E731
+        for name in ("proximity_coef", "corridor_coef", "time_coef"):
+            need(finite(getattr(self, name), lambda v: v >= 0), name, getattr(self, name), "None or a finite number >= 0")
+        need(finite(self.r_collision, lambda v: v <= 0),
              "r_collision", self.r_collision, "None or a finite number <= 0")
         need(self.reward_calibration in REWARD_CALIBRATIONS, "reward_calibration", self.reward_calibration,
              ", ".join(REWARD_CALIBRATIONS))
@@ -248,16 +245,7 @@ class TrainConfig:
         world = {} if self.num_obstacles < 0 else {"num_obstacles": self.num_obstacles}
         base = preset(stage)
         reward = {"obstacle_reward": self.reward, **REWARD_CALIBRATIONS[self.reward_calibration]}
-        if self.pass_coef is not None:
-            reward["pass_coef"] = self.pass_coef
-        if self.proximity_coef is not None:
-            reward["proximity_coef"] = self.proximity_coef
-        if self.corridor_coef is not None:
-            reward["corridor_coef"] = self.corridor_coef
-        if self.r_collision is not None:
-            reward["r_collision"] = self.r_collision
-        if self.time_coef is not None:
-            reward["time_coef"] = self.time_coef
+        reward.update({k: getattr(self, k) for k in REWARD_OVERRIDES if getattr(self, k) is not None})
         if self.step_reward_hz > 0:
             k = self.step_reward_hz / self.control_hz
             prox = reward.get("proximity_coef", base.reward.proximity_coef)
