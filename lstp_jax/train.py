@@ -52,8 +52,11 @@ from .networks import POLICIES, make_network, network_kwargs, resolve_compute_dt
 from .ppo import PPOConfig, make_train, shard_runner
 
 
-REWARD_OVERRIDES = ("pass_coef", "proximity_coef", "corridor_coef", "r_collision", "time_coef")
-"""``TrainConfig`` fields that, when set, override the same ``RewardConfig`` field of the calibration."""
+REWARD_OVERRIDES = {"pass_coef": "passing norm", "proximity_coef": "proximity term",
+                    "corridor_coef": "swept-corridor price", "r_collision": "collision price",
+                    "time_coef": "time price"}
+"""``TrainConfig`` fields that, when set, override the same ``RewardConfig`` field of the calibration
+(with the words ``scripts/ship_checkpoint.py`` writes for each beside a shipped checkpoint)."""
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ import tyro
 from lstp_jax import checkpoint
 from lstp_jax.cli import parse
 from lstp_jax.ppo import PPOConfig
-from lstp_jax.train import metrics_rows, write_metrics
+from lstp_jax.train import REWARD_OVERRIDES, metrics_rows, write_metrics
 
 
 def ship(run: Path, dest: Path, update: int | None = None) -> Path:
@@ -88,9 +88,7 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
                             ("compute_dtype", "float32", "matmul dtype"), ("recipe", None, "recipe")):
         if k in tc and tc[k] != spec_v:
             extra.append(f"{what} {tc[k]}" + (f" (spec {spec_v})" if spec_v is not None else ""))
-    for k, what in (("r_collision", "collision price"), ("proximity_coef", "proximity term"),
-                    ("pass_coef", "passing norm"), ("corridor_coef", "swept-corridor price"),
-                    ("time_coef", "time price")):
+    for k, what in REWARD_OVERRIDES.items():
         if tc.get(k) is not None:  # a reward override on top of the calibration (--r-collision, ...)
             extra.append(f"{what} {tc[k]} (--{k.replace('_', '-')})")
     if tuple(tc["stages"]) != ("single-5", "single-30", "multi-10"):

@@ -156,6 +156,19 @@ def test_step_reward_hz_keeps_the_obstacle_penalty_per_second():
         TrainConfig(step_reward_hz=-1.0).validate()
 
 
+def test_every_reward_override_is_a_field_of_both_configs_and_reaches_the_env():
+    from lstp_jax.config import RewardConfig
+    from lstp_jax.train import REWARD_OVERRIDES
+    reward_fields = {f.name: f for f in dataclasses.fields(RewardConfig)}
+    train_fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    for k, what in REWARD_OVERRIDES.items():
+        assert k in reward_fields and k in train_fields and what
+        value = -7.0 if k == "r_collision" else 0.07
+        rw = TrainConfig(**{k: value}).env_config("single-30").reward
+        # set: it wins over the calibration (scaled by step_reward_hz where the field is per step)
+        assert getattr(rw, k) != getattr(TrainConfig().env_config("single-30").reward, k)
+
+
 def test_ship_a_selected_checkpoint_with_its_lineage(tmp_path):
     sys.path.insert(0, str(os.path.join(os.path.dirname(__file__), "..", "scripts")))
     from ship_checkpoint import ship
