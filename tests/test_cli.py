@@ -38,9 +38,10 @@ COMMANDS = {
     "python scripts/average_checkpoints.py": "scripts/average_checkpoints.py:AverageConfig",
     "python scripts/passing_side.py": "scripts/passing_side.py:PassingSideConfig",
     "python scripts/ablation.py": "scripts/ablation.py:AblationConfig",
+    "python scripts/trap_anatomy.py": "scripts/trap_anatomy.py:TrapAnatomyConfig",
 }
 CONFIGS = list(COMMANDS.values())
-POSITIONAL = {"checkpoint", "policies", "run", "dest", "folders"}  # fields given without a flag
+POSITIONAL = {"checkpoint", "policies", "run", "runs", "dest", "folders"}  # fields given without a flag
 
 
 def _config(name):

@@ -282,6 +282,30 @@ def test_failure_anatomy_tables_on_hand_made_records(tmp_path, capsys):
         main([str(tmp_path / "bad.json")])
 
 
+def test_trap_anatomy_closed_form_and_on_a_run(run_dir, tmp_path, capsys):
+    """scripts/trap_anatomy.py: a path that stops 4 m from the goal outside the arena is parked and
+    at the edge; one still creeping (0.2 m in the last 4 s) inside is neither; on a run whose
+    trials all time out (20 steps) every trial is a trap and is written to the JSON."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from trap_anatomy import main, trap_facts
+    dt = 1 / 15
+    drive = np.stack([np.linspace(0.0, 4.2, 61), np.zeros(61)], -1)  # 4.2 m in 4 s, then 5 s still
+    parked = np.concatenate([drive, np.repeat(drive[-1:], 75, 0)])
+    f = trap_facts(parked, np.array([0.2, 0.0]), (8.0, 8.0), dt)
+    assert f["parked"] and f["at_edge"] and f["outside"] and f["moved_last_m"] == 0.0
+    assert f["path_m"] == pytest.approx(4.2) and (f["goal_start_m"], f["goal_end_m"]) == pytest.approx((0.2, 4.0))
+    creep = np.stack([np.linspace(0.0, 0.3, 136), np.zeros(136)], -1)  # 0.3 m over 9 s: 0.13 m in 4 s
+    f = trap_facts(creep, np.array([3.0, 0.0]), (8.0, 8.0), dt)
+    assert not f["parked"] and not f["at_edge"] and f["moved_last_m"] == pytest.approx(0.3 * 60 / 135)
+    out = tmp_path / "traps.json"
+    assert main([str(run_dir), "--episodes", "2", "--max-steps", "20", "--json", str(out)]) == 0
+    rep = json.loads(out.read_text())[str(run_dir)]
+    assert rep["TR"] == 100.0 and len(rep["traps"]) == 2 and all(t["final_clearance_m"] >= 0 for t in rep["traps"])
+    assert "| 2 | 0.0 / 0.0 / 100.0 | 2 |" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="does not exist"):
+        main([str(tmp_path / "nowhere")])
+
+
 def test_plot_convention_reads_passing_tables(tmp_path, capsys):
     """scripts/plot_convention.py: the rows of passing_side.py tables, the correlation of SR with
     |mean offset| (1 for points on a line), the figure; a missing table is a one-line error."""
