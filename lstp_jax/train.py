@@ -54,7 +54,7 @@ from .ppo import PPOConfig, make_train, shard_runner
 
 REWARD_OVERRIDES = {"pass_coef": "passing norm", "proximity_coef": "proximity term",
                     "corridor_coef": "swept-corridor price", "r_collision": "collision price",
-                    "time_coef": "time price"}
+                    "time_coef": "time price", "r_arrival": "arrival reward"}
 """``TrainConfig`` fields that, when set, override the same ``RewardConfig`` field of the calibration
 (with the words ``scripts/ship_checkpoint.py`` writes for each beside a shipped checkpoint)."""
 
@@ -110,6 +110,9 @@ class TrainConfig:
     """the price of a collision (``RewardConfig.r_collision``, SPEC §5: -2); None: the reward
     calibration's (-10 in every calibration but ``paper``). Not scaled by --step-reward-hz: it is paid
     once per collision"""
+    r_arrival: Optional[float] = None
+    """the arrival reward (``RewardConfig.r_arrival``, SPEC §5: 2); None: the reward calibration's (2
+    in every calibration). Not scaled by --step-reward-hz: it is paid once per arrival"""
     curriculum_signal: Literal["episodes", "trials"] = "episodes"
     """what the rolling success rate counts. episodes: arrivals / (arrivals + collisions), each
     local-replay restore counted as a failure; trials: whole agent-trials, a clean arrival (no
@@ -216,6 +219,8 @@ class TrainConfig:
             need(finite(getattr(self, name), lambda v: v >= 0), name, getattr(self, name), "None or a finite number >= 0")
         need(finite(self.r_collision, lambda v: v <= 0),
              "r_collision", self.r_collision, "None or a finite number <= 0")
+        need(finite(self.r_arrival, lambda v: v >= 0),
+             "r_arrival", self.r_arrival, "None or a finite number >= 0")
         need(self.reward_calibration in REWARD_CALIBRATIONS, "reward_calibration", self.reward_calibration,
              ", ".join(REWARD_CALIBRATIONS))
         need(self.warm_start in ("none", "dagger"), "warm_start", self.warm_start, "none, dagger")

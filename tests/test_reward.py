@@ -259,6 +259,28 @@ def test_r_collision_flag_overrides_the_calibration_and_is_not_scaled():
             rw(r_collision=bad)
 
 
+def test_r_arrival_flag_overrides_the_calibration_and_is_paid_once_on_arrival():
+    """``--r-arrival`` replaces the arrival reward (SPEC §5: 2), is not scaled by --step-reward-hz,
+    is what an arriving agent gets, and a negative or inf value is refused with the flag's name."""
+    import dataclasses
+    from lstp_jax.config import LidarConfig
+    from lstp_jax.reward import reward
+    from lstp_jax.train import TrainConfig
+    rw = lambda **kw: dataclasses.replace(TrainConfig(), **kw).validate().env_config("single-30").reward
+    assert rw().r_arrival == 2.0 and rw(reward_calibration="calibrated").r_arrival == 2.0
+    r = rw(reward_calibration="calibrated", r_arrival=15.0)
+    assert (r.r_arrival, r.r_collision, r.w_goal) == (15.0, -10.0, 3.5)
+    assert rw(r_arrival=15.0, step_reward_hz=60.0, control_hz=15.0).r_arrival == 15.0
+    lidar = LidarConfig()
+    z = jnp.full((2, lidar.beam_count), lidar.max_range)
+    got = reward(jnp.array([1.0, 1.0]), jnp.array([0.05, 0.9]), z, jnp.zeros(2), jnp.array([True, False]),
+                 jnp.array([False, False]), lidar, r)
+    np.testing.assert_allclose(got, [15.0, 3.5 * 0.1], atol=1e-6)
+    for bad in (-1.0, float("inf")):
+        with pytest.raises(ValueError, match="--r-arrival"):
+            rw(r_arrival=bad)
+
+
 def _corridor_rw(coef=0.1, margin=0.1, horizon=1.0):
     return preset("single-30").override(reward={"corridor_coef": coef, "corridor_margin": margin,
                                                 "corridor_horizon": horizon}).reward
