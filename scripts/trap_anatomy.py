@@ -52,9 +52,11 @@ class TrapAnatomyConfig:
     runs: Annotated[tuple[str, ...], tyro.conf.Positional]
     """policies: run folders or checkpoint folders"""
     protocol: str = "table1"
-    """a single-robot protocol (lstp_jax.protocols)"""
+    """the evaluation protocol (lstp_jax.protocols; every agent of a multi-robot one is counted)"""
     episodes: int = 300
+    """episodes per policy, from episode 0 of the seed (each keeps its path: memory grows with it)"""
     seed: int = 0
+    """evaluation seed (0: the tables' trials)"""
     still_s: float = 4.0
     """s, the window at the end of a trial for "parked\""""
     still_m: float = 0.1
