@@ -215,12 +215,10 @@ class TrainConfig:
         need(self.pass_coef is None or (isinstance(self.pass_coef, (int, float)) and self.pass_coef >= 0),
              "pass_coef", self.pass_coef, "None or >= 0")
         finite = lambda v, ok: v is None or (isinstance(v, (int, float)) and math.isfinite(v) and ok(v))  # noqa: E731
-        for name in ("proximity_coef", "corridor_coef", "time_coef"):
+        for name in ("proximity_coef", "corridor_coef", "time_coef", "r_arrival"):
             need(finite(getattr(self, name), lambda v: v >= 0), name, getattr(self, name), "None or a finite number >= 0")
         need(finite(self.r_collision, lambda v: v <= 0),
              "r_collision", self.r_collision, "None or a finite number <= 0")
-        need(finite(self.r_arrival, lambda v: v >= 0),
-             "r_arrival", self.r_arrival, "None or a finite number >= 0")
         need(self.reward_calibration in REWARD_CALIBRATIONS, "reward_calibration", self.reward_calibration,
              ", ".join(REWARD_CALIBRATIONS))
         need(self.warm_start in ("none", "dagger"), "warm_start", self.warm_start, "none, dagger")

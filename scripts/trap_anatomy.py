@@ -30,18 +30,22 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from lstp_jax.cli import parse  # noqa: E402
 
 
+def path_length(path: np.ndarray) -> float:
+    """Metres along a path (T, 2) of positions; 0 for a single position."""
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+
+
 def trap_facts(path: np.ndarray, goal: np.ndarray, arena: tuple[float, float], dt: float,
                still_s: float = 4.0, still_m: float = 0.1, edge_m: float = 0.5) -> dict:
     """How one agent-trial ended, from its path (T+1, 2) (one position per control step)."""
     path = np.asarray(path, float)
     n = max(1, int(round(still_s / dt)))
-    tail = path[-(n + 1):]
-    moved_tail = float(np.linalg.norm(np.diff(tail, axis=0), axis=1).sum()) if len(tail) > 1 else 0.0
+    moved_tail = path_length(path[-(n + 1):])
     half = np.asarray(arena, float) / 2.0
     edge = float(np.max(np.abs(path[-1]) - half))  # > 0: outside the arena
     return {"parked": moved_tail < still_m, "at_edge": edge > -edge_m, "outside": edge > 0.0,
             "moved_last_m": moved_tail,
-            "path_m": float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()) if len(path) > 1 else 0.0,
+            "path_m": path_length(path),
             "goal_start_m": float(np.linalg.norm(path[0] - goal)), "goal_end_m": float(np.linalg.norm(path[-1] - goal))}
 
 
@@ -88,10 +92,10 @@ def main(argv: list[str] | None = None) -> int:
         cfg = out["_config"]
         traps = []
         for tr in out["trajectories"]:
+            sc = tr["scene"]
             for ag, oc in enumerate(tr["outcomes"]):
                 if oc != "trap":
                     continue
-                sc = tr["scene"]
                 f = trap_facts(tr["path"][:, ag], np.asarray(sc.goal[ag]), cfg.world.arena, cfg.robot.dt,
                                a.still_s, a.still_m, a.edge_m)
                 pos = jnp.asarray(tr["path"][-1, ag])[None]
