@@ -39,6 +39,7 @@ COMMANDS = {
     "python scripts/passing_side.py": "scripts/passing_side.py:PassingSideConfig",
     "python scripts/ablation.py": "scripts/ablation.py:AblationConfig",
     "python scripts/trap_anatomy.py": "scripts/trap_anatomy.py:TrapAnatomyConfig",
+    "python scripts/screen_tail.py": "scripts/screen_tail.py:ScreenConfig",
 }
 CONFIGS = list(COMMANDS.values())
 POSITIONAL = {"checkpoint", "policies", "run", "runs", "dest", "folders"}  # fields given without a flag

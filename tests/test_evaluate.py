@@ -306,6 +306,33 @@ def test_trap_anatomy_closed_form_and_on_a_run(run_dir, tmp_path, capsys):
         main([str(tmp_path / "nowhere")])
 
 
+def test_screen_tail_rule_and_on_a_run(run_dir, tmp_path, capsys):
+    """scripts/screen_tail.py: the verdict needs every protocol's mean over runs at its bar; on a
+    run it evaluates the newest checkpoint on both protocols and writes the tables, JSON, report."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from screen_tail import main, verdict
+    bars = {"table2-orig": 62.9, "table1": 69.4}
+    over, ok = verdict({"table2-orig": [60.0, 66.0], "table1": [70.0, 68.8]}, bars)
+    assert over == pytest.approx({"table2-orig": 63.0, "table1": 69.4}) and ok
+    assert not verdict({"table2-orig": [60.0, 65.0], "table1": [90.0, 90.0]}, bars)[1]  # 62.5 < 62.9
+    out = tmp_path / "screen"
+    assert main([str(run_dir), "--last", "1", "--table2-orig-episodes", "1", "--table1-episodes", "2",
+                 "--max-steps", "20", "--out", str(out)]) == 0
+    rep = json.loads((out / "screen_s3.json").read_text())
+    assert set(rep["run_means"]) == {"table2-orig", "table1"} and rep["passes"] is False  # 20 steps: no arrival
+    name = Path(run_dir).resolve().name
+    doc = json.loads((out / f"tail_{name}_table1_s3.json").read_text())
+    assert len(doc["results"]) == 1 and doc["results"][0]["trials"] == 2 and "--seed 3" in doc["command"]
+    assert (out / f"tail_{name}_table2-orig_s3.txt").read_text().startswith("| Table II")
+    assert "verdict: fails" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="asks for more"):
+        main([str(run_dir), "--last", "99"])
+    with pytest.raises(SystemExit, match="does not exist"):
+        main([str(tmp_path / "nowhere")])
+    with pytest.raises(SystemExit, match="--bar-table1"):
+        main([str(run_dir), "--bar-table1", "120"])
+
+
 def test_plot_convention_reads_passing_tables(tmp_path, capsys):
     """scripts/plot_convention.py: the rows of passing_side.py tables, the correlation of SR with
     |mean offset| (1 for points on a line), the figure; a missing table is a one-line error."""
