@@ -83,6 +83,15 @@ class ExpertConfig:
     """fraction of the speed kept at the smallest clearance (so the robot never stalls on the margin)"""
     goal_gain: float = 2.0
     """v <= v_max * goal_gain * distance to the goal (1/m): slows down on the last half metre"""
+    robots: str = "ignore"
+    """the other robots: ``ignore`` (the single-robot expert: they are not in the field); ``orca``: the
+    speed and heading towards the carrot are the preferred velocity of NH-ORCA (``lstp_jax.orca``),
+    which keeps the robots apart and, with its right-hand bias, passes them on the right"""
+    right_hand_bias: float = 0.35
+    """rad: with ``robots=orca``, the preferred velocity is turned clockwise by this while another
+    active robot is within ``right_hand_dist`` (``OrcaConfig.right_hand_bias``)"""
+    right_hand_dist: float = 3.0
+    """m: "within" for ``right_hand_bias`` (centre distance)"""
 
     def validate(self) -> "ExpertConfig":
         def need(ok, name, v, allowed):
@@ -107,6 +116,11 @@ class ExpertConfig:
              self.stop_clearance, ">= 0 m")
         need(math.isfinite(self.v_floor) and 0 <= self.v_floor <= 1, "v_floor", self.v_floor, "[0, 1]")
         need(math.isfinite(self.goal_gain) and self.goal_gain > 0, "goal_gain", self.goal_gain, "> 0 (1/m)")
+        need(self.robots in ("ignore", "orca"), "robots", self.robots, "ignore, orca")
+        need(math.isfinite(self.right_hand_bias) and abs(self.right_hand_bias) < math.pi / 2, "right_hand_bias",
+             self.right_hand_bias, "(-pi/2, pi/2) rad")
+        need(math.isfinite(self.right_hand_dist) and self.right_hand_dist > 0, "right_hand_dist",
+             self.right_hand_dist, "> 0 m")
         return self
 
 
@@ -242,14 +256,44 @@ def expert_command(field: ExpertField, pos: jax.Array, yaw: jax.Array, goal: jax
     return jnp.where(at_goal[:, None], 0.0, jnp.stack([v, w], -1))
 
 
+def social_command(field: ExpertField, pos: jax.Array, yaw: jax.Array, vel: jax.Array, goal: jax.Array,
+                   active: jax.Array, obs: Obstacles, robot: RobotConfig, arrival_radius: float,
+                   ecfg: ExpertConfig = ExpertConfig()) -> jax.Array:
+    """The expert among other robots (``robots=orca``), commands (A, 2) of one scene's agents: the
+    carrot's direction at ``expert_command``'s speed (clearance slow-down, goal gain) is NH-ORCA's
+    preferred velocity; NH-ORCA (the agents, the obstacles, the kinematic limits and its right-hand
+    bias) turns it into (v, w). ``vel`` (A, 2) is the measured [v, w] of ``NavEnv``'s state."""
+    from .orca import OrcaConfig, orca_command
+    target = jax.vmap(lambda c, p, g: carrot(c, field.origin, field.res, p, g, ecfg))(field.cost, pos, goal)
+    d = target - pos
+    n = jnp.linalg.norm(d, axis=-1, keepdims=True)
+    heading = jnp.stack([jnp.cos(yaw), jnp.sin(yaw)], -1)
+    dirn = jnp.where(n > 1e-9, d / jnp.where(n > 1e-9, n, 1.0), heading)
+    c_obs, _ = clearance(pos, obs, robot.radius)
+    slow = jnp.clip((c_obs - ecfg.stop_clearance) / ecfg.slow_clearance, ecfg.v_floor, 1.0)
+    dist = jnp.linalg.norm(goal - pos, axis=-1)
+    speed = robot.v_max * slow * jnp.minimum(1.0, ecfg.goal_gain * dist)
+    ocfg = OrcaConfig(time_step=robot.dt, right_hand_bias=ecfg.right_hand_bias, right_hand_dist=ecfg.right_hand_dist)
+    vxy = vel[:, :1] * heading
+    cmd = orca_command(pos, yaw, vxy, goal, active, obs, robot.radius, robot.v_max, robot.w_max, ocfg,
+                       pref=dirn * speed[:, None])
+    return jnp.where((dist < arrival_radius)[:, None], 0.0, cmd)
+
+
 def make_expert(config: Config, ecfg: ExpertConfig = ExpertConfig()):
-    """``act(fields (E, ...), state) -> cmd (E, A, 2)``: the expert over a batch of ``NavEnv`` states."""
+    """``act(fields (E, ...), state) -> cmd (E, A, 2)``: the expert over a batch of ``NavEnv`` states
+    (``social_command`` where ``ecfg.robots`` is ``orca`` and a scene has several robots)."""
     ecfg.validate()
     rb, ar = config.robot, config.reward.arrival_radius
+    social = ecfg.robots == "orca" and config.world.num_agents > 1
+
+    def one(f, s):
+        if social:
+            return social_command(f, s.pos, s.yaw, s.vel, s.goal, s.active, s.scene.obstacles, rb, ar, ecfg)
+        return expert_command(f, s.pos, s.yaw, s.goal, s.scene.obstacles, rb, ar, ecfg)
 
     def act(fields: ExpertField, state) -> jax.Array:
-        return jax.vmap(lambda f, s: expert_command(f, s.pos, s.yaw, s.goal, s.scene.obstacles, rb, ar, ecfg))(
-            fields, state)
+        return jax.vmap(one)(fields, state)
 
     return act
 
@@ -341,7 +385,8 @@ class ExpertRunConfig:
     """``python -m lstp_jax.expert``: every field is a flag."""
 
     preset: str = "single-30"
-    """single-robot world (single-5, single-15, single-30)"""
+    """world (a preset of ``lstp_jax.config.PRESETS``; with several robots, e.g. ``orig-multi-10`` or
+    ``multi-10``, give ``--expert.robots orca`` for the expert that avoids them)"""
     episodes: int = 20
     """random scenes to drive"""
     seed: int = 0
@@ -356,9 +401,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .config import PRESETS
     a = parse(ExpertRunConfig, argv, prog="python -m lstp_jax.expert", description=__doc__.split("\n\n")[0])
     err = None
-    singles = [k for k, v in PRESETS.items() if v.world.num_agents == 1]  # the check's set, named in full
-    if a.preset not in singles:
-        err = f"--preset {a.preset!r} is invalid; allowed: " + ", ".join(singles)
+    if a.preset not in PRESETS:
+        err = f"--preset {a.preset!r} is invalid; allowed: " + ", ".join(PRESETS)
     elif a.episodes < 1:
         err = f"--episodes {a.episodes} is invalid; allowed: >= 1"
     elif not (math.isfinite(a.control_hz) and a.control_hz > 0):
@@ -380,7 +424,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         fields = plan_fields(scenes, cfg, a.expert, bar)
     r = run_expert(cfg, scenes, fields, jax.random.PRNGKey(a.seed + 1), a.max_steps, a.expert)
     s = summarize_run(r, reference_feasible(scenes, cfg))
-    print(f"{a.preset} at {a.control_hz:g} Hz, {a.episodes} scenes (seed {a.seed}), {s['feasible']} feasible "
+    print(f"{a.preset} at {a.control_hz:g} Hz, {a.episodes} scenes (seed {a.seed}, robots {a.expert.robots}), "
+          f"{s['feasible']} feasible agent-trials "
           f"(lstp_jax.feasibility, 0.02 m grid): expert SR {s['SR']:.1f} %, CR {s['CR']:.1f} %, trap {s['TR']:.1f} % "
           f"on the feasible ones; median steps to the goal {s['steps_median']:.0f}; "
           f"{s['infeasible_arrived']}/{s['infeasible']} infeasible ones arrived")

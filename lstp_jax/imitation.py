@@ -32,6 +32,12 @@ Each DAgger iteration i = 0 .. iterations-1:
    last stage as training writes them, so ``lstp_jax.checkpoint.load``, ``python -m lstp_jax.evaluate``
    and ``python -m lstp_jax.train --init-params`` read it like a training run's.
 
+With ``--multi-stage NAME`` (e.g. ``multi-10-swap``, and ``--expert.robots orca``) each iteration
+also rolls out ``--multi-episodes`` scenes of that multi-robot world with the expert that avoids
+the other robots (``lstp_jax.expert.social_command``: the planner's carrot as NH-ORCA's preferred
+velocity, passing on the right), mixed with the policy by the same beta, and labels every robot's
+active steps; the metrics' SR / CR / TR are then over all agent-trials of the iteration.
+
 The run folder also gets ``imitation.json`` (the config), ``command.txt`` and ``metrics.csv`` (one
 row per iteration). Deterministic for a ``--seed`` on one machine.
 """
@@ -49,7 +55,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Sequence
+from typing import Literal, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -77,6 +83,12 @@ class ImitationConfig:
     """hidden size of the encoder (SPEC: 256; ignored by cnn)"""
     stages: tuple[str, ...] = ("single-5", "single-15", "single-30")
     """single-robot worlds the scenes are drawn from (evenly)"""
+    multi_stage: Optional[str] = None
+    """a multi-robot world whose scenes are rolled out too, every robot labelled (e.g.
+    ``multi-10-swap``; needs ``--expert.robots orca``, the expert that avoids the other robots); None:
+    single-robot scenes only"""
+    multi_episodes: int = 16
+    """scenes of ``--multi-stage`` per iteration (each with that world's robots)"""
     iterations: int = 4
     """DAgger iterations (iteration 0 with beta0 = 1 is behaviour cloning)"""
     episodes: int = 48
@@ -124,6 +136,12 @@ class ImitationConfig:
         need(len(self.stages) >= 1, "stages", self.stages, "one or more of " + ", ".join(singles))
         for s in self.stages:
             need(s in singles, "stages", s, ", ".join(singles))
+        if self.multi_stage is not None:
+            multis = [k for k, v in PRESETS.items() if v.world.num_agents > 1]
+            need(self.multi_stage in multis, "multi_stage", self.multi_stage, ", ".join(multis))
+            need(self.expert.robots == "orca", "expert.robots", self.expert.robots,
+                 "orca with --multi-stage (the single-robot expert drives the robots into each other)")
+            need(self.multi_episodes >= 1, "multi_episodes", self.multi_episodes, ">= 1")
         need(self.iterations >= 1, "iterations", self.iterations, ">= 1")
         need(self.episodes >= len(self.stages), "episodes", self.episodes, f">= the number of stages ({len(self.stages)})")
         need(math.isfinite(self.beta0) and 0 <= self.beta0 <= 1, "beta0", self.beta0, "[0, 1]")
@@ -325,6 +343,8 @@ def imitate(cfg: ImitationConfig, command: str | None = None, progress_fn=None) 
     k_init, k_loop = jax.random.split(key)
     params = init_params(net, k_init, last_cfg.lidar.frames, last_cfg.lidar.beam_count)
     collect = make_collector(cfg, net, last_cfg)
+    multi_cfg = None if cfg.multi_stage is None else cfg.env_config(cfg.multi_stage)
+    collect_multi = None if multi_cfg is None else make_collector(cfg, net, multi_cfg)
     tx, fit_step, eval_loss = make_fitter(cfg, net)
     opt_state = tx.init(params)
     data: dict | None = None
@@ -347,10 +367,22 @@ def imitate(cfg: ImitationConfig, command: str | None = None, progress_fn=None) 
             rec = collect(params, scenes, fields, beta, k_roll)
             new = to_samples(rec, cfg.gamma)
             env_steps += int(rec["active"].sum())
+            arrived = rec["arrived"].any(0).reshape(-1)  # per agent-trial
+            collided = rec["collided"].any(0).reshape(-1)
+            if collect_multi is not None:
+                k_ms, k_mr = jax.random.split(jax.random.fold_in(k_it, 7))
+                if bar is not None:
+                    bar.set_description(f"iter {it}: planning {cfg.multi_stage}")
+                m_scenes = sample_scenes(multi_cfg, k_ms, cfg.multi_episodes)
+                m_fields = plan_fields(m_scenes, multi_cfg, cfg.expert)
+                m_rec = collect_multi(params, m_scenes, m_fields, beta, k_mr)
+                m_new = to_samples(m_rec, cfg.gamma)
+                new = {k: np.concatenate([new[k], m_new[k]]) for k in new}
+                env_steps += int(m_rec["active"].sum())
+                arrived = np.concatenate([arrived, m_rec["arrived"].any(0).reshape(-1)])
+                collided = np.concatenate([collided, m_rec["collided"].any(0).reshape(-1)])
             data = new if data is None else {k: np.concatenate([data[k], new[k]])[-cfg.max_samples:] for k in new}
             n = len(data["label"])
-            arrived = rec["arrived"].any(0)[:, 0]
-            collided = rec["collided"].any(0)[:, 0]
             if bar is not None:
                 bar.set_description(f"iter {it}: fitting ({n} samples)")
             idx = _batches(k_fit, n, cfg.batch_size, cfg.updates)
@@ -367,7 +399,8 @@ def imitate(cfg: ImitationConfig, command: str | None = None, progress_fn=None) 
                     bar.update(1)
                     if u % 20 == 0:
                         bar.set_postfix(loss=f"{float(loss):.3f}", refresh=False)
-            row = {"update": it + 1, "beta": beta, "episodes": cfg.episodes, "samples": len(new["label"]),
+            row = {"update": it + 1, "beta": beta,
+                   "episodes": cfg.episodes + (cfg.multi_episodes if cfg.multi_stage else 0), "samples": len(new["label"]),
                    "dataset": n, "expert_frac": float(new["expert"].mean()) if len(new["expert"]) else 0.0,
                    "SR": float(arrived.mean()), "CR": float(collided.mean()),
                    "TR": float(1.0 - arrived.mean() - collided.mean()), "loss_start": loss0,

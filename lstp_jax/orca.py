@@ -614,9 +614,11 @@ def _scrambled_order(n: int):
 
 
 def orca_holonomic_velocity(pos, yaw, vel_xy, goal, active, obstacles: Obstacles, agent_radius, v_max,
-                            w_max, cfg: OrcaConfig = OrcaConfig()):
+                            w_max, cfg: OrcaConfig = OrcaConfig(), pref=None):
     """NH-ORCA's holonomic velocity v_H (A, 2) (before the tracking controller), v_pref (A, 2), and
-    the forward-speed cap (A,) of ``forward_clip`` (v_max when it is off)."""
+    the forward-speed cap (A,) of ``forward_clip`` (v_max when it is off). ``pref`` (A, 2), if
+    given, replaces the straight-to-the-goal preferred velocity (e.g. a planner's; the right-hand
+    bias still turns it)."""
     cfg.validate()
     pos = jnp.asarray(pos)
     dtype = pos.dtype
@@ -631,7 +633,7 @@ def orca_holonomic_velocity(pos, yaw, vel_xy, goal, active, obstacles: Obstacles
     w_max = jnp.asarray(w_max, dtype)
     active = jnp.asarray(active, bool)
     vel_eff = jnp.where(active[:, None], vel_xy, 0.0)
-    pref = preferred_velocity(pos, goal, v_max, cfg.slow_radius)
+    pref = preferred_velocity(pos, goal, v_max, cfg.slow_radius) if pref is None else jnp.asarray(pref, dtype)
     if a > 1 and cfg.right_hand_bias != 0.0:
         dd = pos[:, None, :] - pos[None, :, :]
         near = (_dot(dd, dd) < cfg.right_hand_dist ** 2) & active[None, :] & ~jnp.eye(a, dtype=bool)
@@ -694,15 +696,16 @@ def orca_holonomic_velocity(pos, yaw, vel_xy, goal, active, obstacles: Obstacles
 
 
 def orca_command(pos, yaw, vel_xy, goal, active, obstacles: Obstacles, agent_radius, v_max, w_max,
-                 cfg: OrcaConfig = OrcaConfig()):
+                 cfg: OrcaConfig = OrcaConfig(), pref=None):
     """NH-ORCA commands [v, w] (A, 2) for A differential-drive robots.
 
     pos (A, 2), yaw (A,), vel_xy (A, 2) world-frame current velocities, goal (A, 2), active (A,)
     bool (inactive robots are static disks that the others avoid; their command is 0),
-    obstacles: the static footprints; agent_radius, v_max, w_max: the robot and its limits.
+    obstacles: the static footprints; agent_radius, v_max, w_max: the robot and its limits;
+    pref (A, 2): a preferred velocity to use instead of the straight line to the goal (None).
     """
     v_h, pref, cap = orca_holonomic_velocity(pos, yaw, vel_xy, goal, active, obstacles, agent_radius, v_max,
-                                             w_max, cfg)
+                                             w_max, cfg, pref)
     cmd = tracking_control(v_h, jnp.asarray(yaw), v_max, w_max, cfg.T, fallback_dir=pref)
     cmd = cmd.at[:, 0].set(jnp.minimum(cmd[:, 0], cap))
     return jnp.where(jnp.asarray(active, bool)[:, None], cmd, 0.0)

@@ -178,6 +178,10 @@ class TrainConfig:
     """scenes per DAgger iteration (``lstp_jax.imitation --episodes``)"""
     dagger_updates: int = 400
     """Adam steps per DAgger iteration (``lstp_jax.imitation --updates``)"""
+    dagger_multi_episodes: int = 0
+    """scenes per DAgger iteration of the last multi-robot stage of --stages as well, every robot
+    labelled by the expert that avoids the others (``lstp_jax.imitation --multi-stage`` with
+    ``--expert.robots orca``: NH-ORCA on the planner's carrot, passing on the right); 0: off"""
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(rollout_len=64))
     """PPO settings (SPEC §8 defaults except a shorter rollout for the embedded default)"""
     devices: int = 0
@@ -229,6 +233,9 @@ class TrainConfig:
                  "at least one single-robot random-world stage for --warm-start dagger")
             for name in ("dagger_iterations", "dagger_episodes", "dagger_updates"):
                 need(getattr(self, name) >= 1, name, getattr(self, name), ">= 1")
+            need(self.dagger_multi_episodes >= 0, "dagger_multi_episodes", self.dagger_multi_episodes, ">= 0")
+            need(self.dagger_multi_episodes == 0 or self.dagger_multi_stage() is not None, "dagger_multi_episodes",
+                 self.dagger_multi_episodes, "0 when --stages has no multi-robot stage")
         self.ppo.validate()
         return self
 
@@ -236,10 +243,19 @@ class TrainConfig:
         """The stages the ``dagger`` warm start draws its scenes from: the single-robot random worlds."""
         return tuple(s for s in self.stages if s in SINGLE_ROBOT_STAGES)
 
+    def dagger_multi_stage(self) -> Optional[str]:
+        """The multi-robot stage of the ``dagger`` warm start's ``--dagger-multi-episodes``: the last
+        stage of --stages with several robots (None if there is none)."""
+        multi = [s for s in self.stages if PRESETS[s].world.num_agents > 1]
+        return multi[-1] if multi else None
+
     def imitation_config(self, out: str | Path):
         """The ``lstp_jax.imitation`` config of the ``dagger`` warm start, into ``out``."""
+        from .expert import ExpertConfig
         from .imitation import ImitationConfig
-        return ImitationConfig(out=str(out), policy=self.policy, net_hidden=self.net_hidden,
+        multi = dict(multi_stage=self.dagger_multi_stage(), multi_episodes=self.dagger_multi_episodes,
+                     expert=ExpertConfig(robots="orca")) if self.dagger_multi_episodes else {}
+        return ImitationConfig(out=str(out), policy=self.policy, net_hidden=self.net_hidden, **multi,
                                stages=self.dagger_stages(), iterations=self.dagger_iterations,
                                episodes=max(self.dagger_episodes, len(self.dagger_stages())),
                                updates=self.dagger_updates, control_hz=self.control_hz,

@@ -186,3 +186,81 @@ def test_train_dagger_warm_start_clones_then_trains_and_resumes(run, tmp_path, m
         dataclasses.replace(tc, init_params=str(cloned)).validate()
     with pytest.raises(ValueError, match="single-robot"):
         dataclasses.replace(tc, stages=("multi-10",), preset="multi-10").validate()
+
+
+def _swap_scene(cfg, n=8, radius=3.0):
+    from lstp_jax.types import Obstacles, Scene
+    ang = 2 * np.pi * np.arange(n) / n
+    pos0 = (radius * np.stack([np.cos(ang), np.sin(ang)], 1)).astype(np.float32)
+    z = jnp.zeros((1, 1))
+    obs = Obstacles(shape=jnp.zeros((1, 1), jnp.int32), pos=jnp.zeros((1, 1, 2)), yaw=z, half=jnp.zeros((1, 1, 2)),
+                    radius=z, valid=jnp.zeros((1, 1), bool))
+    return Scene(obstacles=obs, start_pos=jnp.asarray(pos0)[None], start_yaw=jnp.asarray(ang + np.pi, jnp.float32)[None],
+                 goal=jnp.asarray(-pos0)[None], pool=jnp.zeros((1, cfg.world.pool_size, 2)),
+                 pool_valid=jnp.zeros((1, cfg.world.pool_size), bool), ok=jnp.ones(1, bool))
+
+
+def test_social_expert_passes_robots_on_the_right_where_the_single_robot_expert_collides():
+    """--expert.robots orca: eight robots swapping across a circle of 3 m in an empty arena all
+    arrive without a collision, every one passing the centre on its right (a roundabout); the
+    single-robot expert (robots ignore) drives them straight into each other (the control)."""
+    from lstp_jax.config import Config, WorldConfig
+    cfg = Config(name="swap-8", world=WorldConfig(arena=(8.0, 8.0), num_agents=8, num_obstacles=1)).without_noise()
+    cfg = cfg.override(robot={"dt": 1 / 15})
+    scenes = _swap_scene(cfg)
+    fields = ex.plan_fields(scenes, cfg)
+    social = ex.ExpertConfig(robots="orca")
+    r = ex.run_expert(cfg, scenes, fields, jax.random.PRNGKey(0), 300, social)
+    assert r["arrived"].all() and not r["collided"].any()
+    ign = ex.run_expert(cfg, scenes, fields, jax.random.PRNGKey(0), 300, ex.ExpertConfig())
+    assert ign["collided"].sum() >= 4
+    # the side: replay the social expert and take each robot's signed offset from its start-goal line
+    # where it passes closest to the centre (< 0: to the right of its direction of travel)
+    from lstp_jax.env import NavEnv
+    env = NavEnv(cfg.eval_mode())
+    act = ex.make_expert(cfg, social)
+    state, _ = jax.vmap(env.reset_to)(jax.random.split(jax.random.PRNGKey(0), 1), scenes)
+    step = jax.jit(lambda s, k: env.batch_step_command(k, s, act(fields, s))[0])
+    path = []
+    for t in range(300):
+        state = step(state, jax.random.PRNGKey(t))
+        path.append(np.asarray(state.pos[0]))
+    path = np.stack(path)  # (T, A, 2)
+    start, goal = np.asarray(scenes.start_pos[0]), np.asarray(scenes.goal[0])
+    u = (goal - start) / np.linalg.norm(goal - start, axis=1, keepdims=True)
+    closest = path[np.argmin(np.linalg.norm(path, axis=2), axis=0), np.arange(8)]
+    offset = u[:, 0] * (closest - start)[:, 1] - u[:, 1] * (closest - start)[:, 0]
+    assert (offset < -0.1).all(), offset
+    with pytest.raises(ValueError, match="--expert.robots"):
+        ex.ExpertConfig(robots="avoid").validate()
+
+
+def test_multi_stage_adds_every_robots_labels(tmp_path):
+    """--multi-stage: one 10-robot scene per iteration on top of the single-robot ones, every active
+    robot-step a sample (the same single-robot samples as without it); it needs --expert.robots orca."""
+    base = {**SMALL, "iterations": 1, "episodes": 2, "rollout_steps": 20, "updates": 5}
+    alone = im.ImitationConfig(out=str(tmp_path / "a"), **base)
+    im.imitate(alone)
+    multi = im.ImitationConfig(out=str(tmp_path / "m"), **base, multi_stage="multi-10-swap", multi_episodes=1,
+                               expert=ex.ExpertConfig(robots="orca"))
+    im.imitate(multi)
+    read = lambda p: [dict(r) for r in __import__("csv").DictReader(open(p / "metrics.csv"))]  # noqa: E731
+    a, m = read(tmp_path / "a")[0], read(tmp_path / "m")[0]
+    extra = int(m["samples"]) - int(a["samples"])
+    assert 10 * 15 <= extra <= 10 * 20 and int(m["episodes"]) == 3
+    with pytest.raises(ValueError, match="--expert.robots"):
+        dataclasses.replace(multi, expert=ex.ExpertConfig()).validate()
+    with pytest.raises(ValueError, match="--multi-stage"):
+        dataclasses.replace(multi, multi_stage="single-30").validate()
+
+
+def test_train_dagger_multi_episodes_reaches_the_imitation_config():
+    from lstp_jax.train import RECIPES, TrainConfig
+    tc = dataclasses.replace(TrainConfig(), **RECIPES["lstp-nav"], dagger_multi_episodes=8).validate()
+    ic = tc.imitation_config("x").validate()
+    assert (ic.multi_stage, ic.multi_episodes, ic.expert.robots) == ("multi-10-swap", 8, "orca")
+    assert ic.stages == ("single-5", "single-15", "single-30")
+    plain = dataclasses.replace(TrainConfig(), **RECIPES["lstp-nav"]).imitation_config("x")
+    assert plain.multi_stage is None and plain.expert.robots == "ignore"  # the recipe's clone is unchanged
+    with pytest.raises(ValueError, match="--dagger-multi-episodes"):
+        dataclasses.replace(tc, stages=("single-5", "single-30"), preset="single-5").validate()

@@ -608,3 +608,19 @@ def test_circle_swap_navenv():
     print(f"\ncircle swap (NavEnv): arrival steps {steps}, min centre distance {d.min():.3f} m")
     assert not collided.any() and arrived.any(0).all() and not np.asarray(state.active).any()
     assert d.min() > 2 * rb.radius + 0.01
+
+
+def test_preferred_velocity_override():
+    """orca_command(pref=...): None is the straight line to the goal, bit for bit; a given pref is
+    what a robot with nothing near it tracks (heading turned towards it)."""
+    pos0, yaw0, goal = _circle_swap()
+    pos, yaw, goal = jnp.asarray(pos0), jnp.asarray(yaw0), jnp.asarray(goal)
+    obs, vel, act = _obstacles([0] * 7), jnp.zeros((8, 2)), jnp.ones(8, bool)
+    base = orca.orca_command(pos, yaw, vel, goal, act, obs, R_ROBOT, 1.0, np.pi)
+    pref = orca.preferred_velocity(pos, goal, 1.0, orca.OrcaConfig().slow_radius)
+    same = orca.orca_command(pos, yaw, vel, goal, act, obs, R_ROBOT, 1.0, np.pi, pref=pref)
+    np.testing.assert_array_equal(np.asarray(base), np.asarray(same))
+    # one robot alone, facing +x, asked to go +y: it turns left (w > 0), as for a goal on its left
+    one = orca.orca_command(jnp.zeros((1, 2)), jnp.zeros(1), jnp.zeros((1, 2)), jnp.array([[5.0, 0.0]]),
+                            jnp.ones(1, bool), obs, R_ROBOT, 1.0, np.pi, pref=jnp.array([[0.0, 1.0]]))
+    assert float(one[0, 1]) > 1.0
