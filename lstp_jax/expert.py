@@ -25,9 +25,12 @@ and (v, w) = (0, 0) within ``arrival_radius`` of the goal. Near the goal (closer
 the carrot is the goal itself. The clearance is the exact one (footprint SDF minus the robot radius),
 so the expert is privileged: it sees the obstacle geometry, never the LiDAR.
 
-Other robots are not in the field: the expert is meant for single-robot scenes (``single-5``,
-``single-15``, ``single-30``), where it reaches the goal of a solvable trial (``python -m lstp_jax.expert`` measures how often;
-tests/test_imitation.py checks it on a few scenes).
+Other robots are not in the field. With ``robots="ignore"`` (the default) the expert is meant for
+single-robot scenes (``single-5``, ``single-15``, ``single-30``), where it reaches the goal of a
+solvable trial (``python -m lstp_jax.expert`` measures how often; tests/test_imitation.py checks it
+on a few scenes). With ``robots="orca"`` (``social_command``), in scenes with several robots, the
+carrot's direction at the same speed is NH-ORCA's preferred velocity, and NH-ORCA keeps the robots
+apart and passes them on the right (``python -m lstp_jax.expert --preset multi-10 --expert.robots orca``).
 
 ``python -m lstp_jax.expert --preset single-30 --episodes 20`` drives the expert through ``NavEnv``
 in evaluation mode on random scenes of a preset and prints its success rate on the trials the

@@ -615,12 +615,13 @@ def test_preferred_velocity_override():
     what a robot with nothing near it tracks (heading turned towards it)."""
     pos0, yaw0, goal = _circle_swap()
     pos, yaw, goal = jnp.asarray(pos0), jnp.asarray(yaw0), jnp.asarray(goal)
-    obs, vel, act = _obstacles([0] * 7), jnp.zeros((8, 2)), jnp.ones(8, bool)
-    base = orca.orca_command(pos, yaw, vel, goal, act, obs, R_ROBOT, 1.0, np.pi)
+    obs = _obstacles([0] * 7)
+    cmd = jax.jit(lambda p, y, g, pref: orca.orca_command(p, y, jnp.zeros_like(p), g, jnp.ones(len(p), bool), obs,
+                                                          R_ROBOT, 1.0, np.pi, pref=pref))
     pref = orca.preferred_velocity(pos, goal, 1.0, orca.OrcaConfig().slow_radius)
-    same = orca.orca_command(pos, yaw, vel, goal, act, obs, R_ROBOT, 1.0, np.pi, pref=pref)
-    np.testing.assert_array_equal(np.asarray(base), np.asarray(same))
+    base = jax.jit(lambda p, y, g: orca.orca_command(p, y, jnp.zeros_like(p), g, jnp.ones(len(p), bool), obs,
+                                                     R_ROBOT, 1.0, np.pi))(pos, yaw, goal)
+    np.testing.assert_array_equal(np.asarray(base), np.asarray(cmd(pos, yaw, goal, pref)))
     # one robot alone, facing +x, asked to go +y: it turns left (w > 0), as for a goal on its left
-    one = orca.orca_command(jnp.zeros((1, 2)), jnp.zeros(1), jnp.zeros((1, 2)), jnp.array([[5.0, 0.0]]),
-                            jnp.ones(1, bool), obs, R_ROBOT, 1.0, np.pi, pref=jnp.array([[0.0, 1.0]]))
+    one = cmd(jnp.zeros((1, 2)), jnp.zeros(1), jnp.array([[5.0, 0.0]]), jnp.array([[0.0, 1.0]]))
     assert float(one[0, 1]) > 1.0
