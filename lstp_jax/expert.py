@@ -265,8 +265,11 @@ def social_command(field: ExpertField, pos: jax.Array, yaw: jax.Array, vel: jax.
     """The expert among other robots (``robots=orca``), commands (A, 2) of one scene's agents: the
     carrot's direction at ``expert_command``'s speed (clearance slow-down, goal gain) is NH-ORCA's
     preferred velocity; NH-ORCA (the agents, the obstacles, the kinematic limits and its right-hand
-    bias) turns it into (v, w). ``vel`` (A, 2) is the measured [v, w] of ``NavEnv``'s state."""
-    from .orca import OrcaConfig, orca_command
+    bias) turns it into a collision-free velocity, which the expert's own steering law follows
+    (``w = k_heading * e``, ``v = |v_orca| cos(e)^heading_power``, within NH-ORCA's forward cap), so
+    that its commands among robots and alone are of one kind. ``vel`` (A, 2) is the measured [v, w]
+    of ``NavEnv``'s state."""
+    from .orca import OrcaConfig, orca_holonomic_velocity
     target = jax.vmap(lambda c, p, g: carrot(c, field.origin, field.res, p, g, ecfg))(field.cost, pos, goal)
     d = target - pos
     n = jnp.linalg.norm(d, axis=-1, keepdims=True)
@@ -278,8 +281,18 @@ def social_command(field: ExpertField, pos: jax.Array, yaw: jax.Array, vel: jax.
     speed = robot.v_max * slow * jnp.minimum(1.0, ecfg.goal_gain * dist)
     ocfg = OrcaConfig(time_step=robot.dt, right_hand_bias=ecfg.right_hand_bias, right_hand_dist=ecfg.right_hand_dist)
     vxy = vel[:, :1] * heading
-    cmd = orca_command(pos, yaw, vxy, goal, active, obs, robot.radius, robot.v_max, robot.w_max, ocfg,
-                       pref=dirn * speed[:, None])
+    v_h, _, cap = orca_holonomic_velocity(pos, yaw, vxy, goal, active, obs, robot.radius, robot.v_max, robot.w_max,
+                                          ocfg, pref=dirn * speed[:, None])
+    sp = jnp.linalg.norm(v_h, axis=-1)
+    ang = jnp.where(sp > 1e-4, jnp.arctan2(v_h[:, 1], v_h[:, 0]), jnp.arctan2(dirn[:, 1], dirn[:, 0]))
+    err = jnp.arctan2(jnp.sin(ang - yaw), jnp.cos(ang - yaw))
+    w = jnp.clip(ecfg.k_heading * err, -robot.w_max, robot.w_max)
+    v = sp * jnp.maximum(jnp.cos(err), 0.0) ** ecfg.heading_power
+    cmd = jnp.stack([v, w], -1)
+    # the cap applied to the stacked command: v = minimum(v, cap) before the stack makes XLA:CPU
+    # (jax 0.10.2) fail inside a scan ("Failed to translate module to LLVM IR")
+    cmd = cmd.at[:, 0].set(jnp.minimum(cmd[:, 0], cap))
+    cmd = jnp.where(jnp.asarray(active, bool)[:, None], cmd, 0.0)
     return jnp.where((dist < arrival_radius)[:, None], 0.0, cmd)
 
 
