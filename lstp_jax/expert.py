@@ -242,17 +242,24 @@ def carrot(cost: jax.Array, origin: jax.Array, res: jax.Array, p: jax.Array, goa
     return jnp.where(near, goal, q)
 
 
+def _carrot_slow_dist(field: ExpertField, pos: jax.Array, goal: jax.Array, obs: Obstacles, robot: RobotConfig,
+                      ecfg: ExpertConfig) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Per agent of one scene: the carrot (A, 2), the clearance slow-down factor in [v_floor, 1]
+    (A,) and the distance to the goal (A,)."""
+    target = jax.vmap(lambda c, p, g: carrot(c, field.origin, field.res, p, g, ecfg))(field.cost, pos, goal)
+    c_obs, _ = clearance(pos, obs, robot.radius)
+    slow = jnp.clip((c_obs - ecfg.stop_clearance) / ecfg.slow_clearance, ecfg.v_floor, 1.0)
+    return target, slow, jnp.linalg.norm(goal - pos, axis=-1)
+
+
 def expert_command(field: ExpertField, pos: jax.Array, yaw: jax.Array, goal: jax.Array, obs: Obstacles,
                    robot: RobotConfig, arrival_radius: float, ecfg: ExpertConfig = ExpertConfig()) -> jax.Array:
     """The expert's physical commands (A, 2) = (v, w) of one scene's agents (jit / vmap over scenes)."""
-    target = jax.vmap(lambda c, p, g: carrot(c, field.origin, field.res, p, g, ecfg))(field.cost, pos, goal)
+    target, slow, dist = _carrot_slow_dist(field, pos, goal, obs, robot, ecfg)
     d = target - pos
     err = jnp.arctan2(d[:, 1], d[:, 0]) - yaw
     err = jnp.arctan2(jnp.sin(err), jnp.cos(err))
     w = jnp.clip(ecfg.k_heading * err, -robot.w_max, robot.w_max)
-    c_obs, _ = clearance(pos, obs, robot.radius)
-    slow = jnp.clip((c_obs - ecfg.stop_clearance) / ecfg.slow_clearance, ecfg.v_floor, 1.0)
-    dist = jnp.linalg.norm(goal - pos, axis=-1)
     v = robot.v_max * jnp.maximum(jnp.cos(err), 0.0) ** ecfg.heading_power * slow
     v = jnp.minimum(v, robot.v_max * ecfg.goal_gain * dist)
     at_goal = dist < arrival_radius
@@ -270,14 +277,11 @@ def social_command(field: ExpertField, pos: jax.Array, yaw: jax.Array, vel: jax.
     that its commands among robots and alone are of one kind. ``vel`` (A, 2) is the measured [v, w]
     of ``NavEnv``'s state."""
     from .orca import OrcaConfig, orca_holonomic_velocity
-    target = jax.vmap(lambda c, p, g: carrot(c, field.origin, field.res, p, g, ecfg))(field.cost, pos, goal)
+    target, slow, dist = _carrot_slow_dist(field, pos, goal, obs, robot, ecfg)
     d = target - pos
     n = jnp.linalg.norm(d, axis=-1, keepdims=True)
     heading = jnp.stack([jnp.cos(yaw), jnp.sin(yaw)], -1)
     dirn = jnp.where(n > 1e-9, d / jnp.where(n > 1e-9, n, 1.0), heading)
-    c_obs, _ = clearance(pos, obs, robot.radius)
-    slow = jnp.clip((c_obs - ecfg.stop_clearance) / ecfg.slow_clearance, ecfg.v_floor, 1.0)
-    dist = jnp.linalg.norm(goal - pos, axis=-1)
     speed = robot.v_max * slow * jnp.minimum(1.0, ecfg.goal_gain * dist)
     ocfg = OrcaConfig(time_step=robot.dt, right_hand_bias=ecfg.right_hand_bias, right_hand_dist=ecfg.right_hand_dist)
     vxy = vel[:, :1] * heading

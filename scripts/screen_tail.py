@@ -30,7 +30,7 @@ import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from lstp_jax import checkpoint  # noqa: E402
+from average_checkpoints import tail_checkpoints  # noqa: E402  (this script's folder)
 from lstp_jax import evaluate  # noqa: E402
 from lstp_jax.cli import parse  # noqa: E402
 
@@ -89,10 +89,7 @@ def screen(cfg: ScreenConfig) -> dict:
     for run in cfg.runs:
         if not Path(run).is_dir():
             raise SystemExit(f"error: run folder {run!r} does not exist")
-        steps = checkpoint.complete_checkpoints(run)
-        if len(steps) < cfg.last:
-            raise SystemExit(f"error: {run} has {len(steps)} complete checkpoint(s); --last {cfg.last} asks for more")
-        tails[run] = [str(s) for s in steps[-cfg.last:]]
+        tails[run] = [str(s) for s in tail_checkpoints(run, cfg.last)]
     out = Path(cfg.out) if cfg.out else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
