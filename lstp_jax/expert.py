@@ -52,6 +52,7 @@ from .cli import parse
 from .config import Config, RobotConfig
 from .feasibility import _graph, cell_of, free_mask, grid_axes, grown_radius
 from .geometry import clearance
+from .orca import OrcaConfig, orca_holonomic_velocity
 from .types import Obstacles, Scene
 
 
@@ -90,11 +91,11 @@ class ExpertConfig:
     """the other robots: ``ignore`` (the single-robot expert: they are not in the field); ``orca``: the
     speed and heading towards the carrot are the preferred velocity of NH-ORCA (``lstp_jax.orca``),
     which keeps the robots apart and, with its right-hand bias, passes them on the right"""
-    right_hand_bias: float = 0.35
+    right_hand_bias: float = OrcaConfig.right_hand_bias
     """rad: with ``robots=orca``, the preferred velocity is turned clockwise by this while another
     active robot is within ``right_hand_dist`` (``OrcaConfig.right_hand_bias``)"""
-    right_hand_dist: float = 3.0
-    """m: "within" for ``right_hand_bias`` (centre distance)"""
+    right_hand_dist: float = OrcaConfig.right_hand_dist
+    """m: "within" for ``right_hand_bias`` (centre distance; ``OrcaConfig.right_hand_dist``)"""
 
     def validate(self) -> "ExpertConfig":
         def need(ok, name, v, allowed):
@@ -276,7 +277,6 @@ def social_command(field: ExpertField, pos: jax.Array, yaw: jax.Array, vel: jax.
     (``w = k_heading * e``, ``v = |v_orca| cos(e)^heading_power``, within NH-ORCA's forward cap), so
     that its commands among robots and alone are of one kind. ``vel`` (A, 2) is the measured [v, w]
     of ``NavEnv``'s state."""
-    from .orca import OrcaConfig, orca_holonomic_velocity
     target, slow, dist = _carrot_slow_dist(field, pos, goal, obs, robot, ecfg)
     d = target - pos
     n = jnp.linalg.norm(d, axis=-1, keepdims=True)
