@@ -3,7 +3,7 @@ PyBullet, once per named variant that changes ONE thing in one simulator (or in 
 evaluation config), against the harness as it is.
 
     python benchmarks/fidelity_gap.py [--checkpoint checkpoints/lstp] [--protocol table2-orig] [--episodes 20]
-        [--seed 0] [--variants all|NAME,NAME,...] [--max-steps N] [--json OUT] [--no-progress]
+        [--seed 0] [--variants all|NAME,NAME,...] [--max-steps N] [--json OUT] [--no-progress] [--surrogate-only]
 
 Every variant runs the same scenes (episodes 0..N-1 of ``--seed``, those of ``lstp_jax.evaluate``)
 with the same LiDAR-noise streams; a simulator whose inputs a variant does not change is not
@@ -33,6 +33,11 @@ Variants (``VARIANTS``; ``--variants`` picks some, comma-separated):
   agreement that any two simulators can reach; the last column gives every variant's agreement
   with the first variant run (``baseline`` unless ``--variants`` says otherwise), per simulator.
 
+``--surrogate-only`` runs no PyBullet at all: only variants that change the surrogate (or nothing)
+are allowed, and the table's PyBullet columns are empty. With ``--variants baseline,surrogate-reseeded``
+it measures the surrogate's self-agreement at 1000 agent-trials in a minute or two, the chaos bound
+of the paired agreement (docs/fidelity.md).
+
 This is a benchmark command, not a test: one table2-orig episode (10 agent-trials) takes ~25 s
 per PyBullet variant on the shared 2-core machine (measured under load; the issue's 200+
 agent-trials: ~10 min per PyBullet variant, 8 of the 11 variants re-run PyBullet). ``--episodes 2``
@@ -52,6 +57,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lstp_jax.cli import code_version, parse, write_json  # noqa: E402
 from lstp_jax.config import Config, preset  # noqa: E402
+from lstp_jax import metrics  # noqa: E402
 from lstp_jax.metrics import HIT_KIND_NAMES  # noqa: E402
 from lstp_jax.protocols import PROTOCOLS, eval_config, get_protocol  # noqa: E402
 from pybullet_check import eval as pe  # noqa: E402
@@ -117,11 +123,20 @@ def _bullet_kwargs(v: Variant) -> dict:
     return kw
 
 
+def changes_pybullet(v: Variant) -> bool:
+    """Whether ``v`` changes anything PyBullet runs (its options, robot, noise stream or config)."""
+    return bool(v.bullet) or v.robot != RobotParams() or v.bullet_noise_offset != 0 or v.shared
+
+
 def run(checkpoint: str, protocol: str, episodes: int, seed: int = 0, variants=VARIANT_NAMES,
-        max_steps: int | None = None, progress: bool = True, workers: int = 1) -> dict:
+        max_steps: int | None = None, progress: bool = True, workers: int = 1, surrogate_only: bool = False) -> dict:
     """Every variant of ``variants`` on the same ``episodes`` scenes; returns the JSON document.
-    ``workers``: PyBullet episodes in that many processes (``pybullet_check.eval.bullet_results``)."""
+    ``workers``: PyBullet episodes in that many processes (``pybullet_check.eval.bullet_results``).
+    ``surrogate_only``: no PyBullet run; a variant that changes PyBullet is refused (EvalError)."""
     by_name = {v.name: v for v in VARIANTS}
+    if surrogate_only and any(changes_pybullet(by_name[n]) for n in variants):
+        raise pe.EvalError("--surrogate-only allows only variants that leave PyBullet alone: "
+                         + ", ".join(v.name for v in VARIANTS if not changes_pybullet(v)))
     policy = pe.load_policy(checkpoint)
     base_cfg = policy.config if policy.config is not None else preset(get_protocol(protocol).preset)
     sur_cache: dict = {}
@@ -142,14 +157,33 @@ def run(checkpoint: str, protocol: str, episodes: int, seed: int = 0, variants=V
         cfg = eval_config(protocol, bul_base, max_steps)
         kw = _bullet_kwargs(v)
         bkey = (cfg, v.bullet, v.robot, v.bullet_noise_offset)
-        if bkey not in bul_cache:
+        if bkey not in bul_cache and not surrogate_only:
             bul_cache[bkey] = _bullet_results(policy if not v.shared else sur_policy, cfg, episodes, seed, v.robot, kw,
                                               progress, name, v.bullet_noise_offset, workers)
-        bul = bul_cache[bkey]
+        bul = bul_cache.get(bkey)  # None with surrogate_only
         if base is None:  # the first variant run is the reference of the self-agreement columns
             base = (sur, bul)
-        cmp = pe.compare(sur, bul)
         self_sur = 100 * pe.compare(base[0], sur)["agreement"]
+        if bul is None:
+            ks = metrics.collision_kinds(pe.records_with_hits(sur))
+            rows.append({"variant": name, "SR_surrogate": pe.summarize(sur)["SR"], "SR_pybullet": math.nan,
+                         "gap": math.nan, "agreement": math.nan,
+                         "kinds_surrogate": "/".join(str(ks[k]) for k in HIT_KIND_NAMES), "kinds_pybullet": "–",
+                         "self_surrogate": self_sur, "self_pybullet": math.nan})
+            out.append({"variant": name, "change": v.change, "surrogate": pe.summarize(sur),
+                        "collision_kinds": {"surrogate": ks}, "wall_s": time.time() - t0,
+                        "agreement_with_first_variant": {"surrogate": self_sur / 100},
+                        "noise_offset": {"surrogate": v.noise_offset},
+                        "surrogate_dynamics_config": dataclasses.asdict(sur_cfg.dynamics),
+                        "collision_distance": {"surrogate": sur_cfg.reward.collision_distance},
+                        "records": [{"episode": rs["episode"], "agent": rs["agent"], "surrogate": rs["outcome"],
+                                     "surrogate_steps": rs["steps"], "surrogate_hit": rs["hit"]}
+                                    for rs in pe.records_with_hits(sur)]})
+            if progress:
+                print(f"{name}: SR {rows[-1]['SR_surrogate']:.1f} (surrogate), agreement with the first variant "
+                      f"{self_sur:.1f} %", file=sys.stderr)
+            continue
+        cmp = pe.compare(sur, bul)
         self_bul = 100 * pe.compare(base[1], bul)["agreement"]
         ck = cmp["collision_kinds"]
         rows.append({"variant": name, "SR_surrogate": cmp["surrogate"]["SR"], "SR_pybullet": cmp["pybullet"]["SR"],
@@ -173,7 +207,8 @@ def run(checkpoint: str, protocol: str, episodes: int, seed: int = 0, variants=V
                   f"agreement {rows[-1]['agreement']:.1f} %", file=sys.stderr)
     a = eval_config(protocol, base_cfg).world.num_agents
     return {"checkpoint": checkpoint, "policy": policy.label, "protocol": protocol, "episodes": episodes,
-            "agent_trials": episodes * a, "seed": seed, "max_steps": max_steps, "rows": rows, "variants": out,
+            "agent_trials": episodes * a, "seed": seed, "max_steps": max_steps, "surrogate_only": surrogate_only,
+            "rows": rows, "variants": out,
             "code_version": code_version(("lstp_jax", "pybullet_check"), per_file=True)}
 
 
@@ -190,6 +225,11 @@ def _bullet_results(policy, cfg: Config, episodes: int, seed: int, robot: RobotP
     return pe.bullet_results(policy, cfg, scenes, seed, robot, kw, workers, noise_offset, on_episode=tick)
 
 
+def _pct(x: float) -> str:
+    """A percentage to one decimal, '–' for a simulator that did not run (NaN)."""
+    return "–" if math.isnan(x) else f"{x:.1f}"
+
+
 def markdown(doc: dict) -> str:
     lines = [f"{doc['policy']}, {doc['protocol']}, {doc['agent_trials']} agent-trials per simulator "
              f"(episodes 0-{doc['episodes'] - 1}, seed {doc['seed']}); collisions robot/obstacle/wall", "",
@@ -198,9 +238,9 @@ def markdown(doc: dict) -> str:
              "|---|---|---|---|---|---|---|---|"]
     for r in doc["rows"]:
         gap = "–" if math.isnan(r["gap"]) else f"{r['gap']:+.1f}"
-        lines.append(f"| {r['variant']} | {r['SR_surrogate']:.1f} | {r['SR_pybullet']:.1f} | {gap} | "
-                     f"{r['agreement']:.1f} | {r['kinds_surrogate']} | {r['kinds_pybullet']} | "
-                     f"{r['self_surrogate']:.1f} / {r['self_pybullet']:.1f} |")
+        lines.append(f"| {r['variant']} | {r['SR_surrogate']:.1f} | {_pct(r['SR_pybullet'])} | {gap} | "
+                     f"{_pct(r['agreement'])} | {r['kinds_surrogate']} | {r['kinds_pybullet']} | "
+                     f"{r['self_surrogate']:.1f} / {_pct(r['self_pybullet'])} |")
     return "\n".join(lines)
 
 
@@ -226,6 +266,8 @@ class FidelityGapConfig:
     """PyBullet episodes run in this many processes at once (one core each; same results)"""
     no_progress: bool = False
     """no progress lines on stderr"""
+    surrogate_only: bool = False
+    """run no PyBullet: only variants that leave PyBullet alone (the surrogate's self-agreement)"""
 
 
 def main(argv=None) -> int:
@@ -244,12 +286,12 @@ def main(argv=None) -> int:
     if args.json and not Path(args.json).absolute().parent.is_dir():
         print(f"error: output folder of {args.json!r} does not exist", file=sys.stderr)
         return 2
-    if pe._PYBULLET_ERROR is not None:
+    if pe._PYBULLET_ERROR is not None and not args.surrogate_only:
         print(f"error: {pe._PYBULLET_ERROR}", file=sys.stderr)
         return 2
     try:
         doc = run(args.checkpoint, args.protocol, args.episodes, args.seed, names, args.max_steps,
-                  progress=not args.no_progress, workers=args.workers)
+                  progress=not args.no_progress, workers=args.workers, surrogate_only=args.surrogate_only)
     except pe.EvalError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

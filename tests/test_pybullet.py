@@ -401,6 +401,30 @@ def test_fidelity_gap_benchmark_runs(tiny_ckpt, tmp_path, capsys):
     assert "unknown variant" in capsys.readouterr().err
 
 
+def test_fidelity_gap_surrogate_only_runs_no_pybullet(tiny_ckpt, capsys, monkeypatch):
+    """``--surrogate-only``: the surrogate's rows equal those of a full run, PyBullet never runs
+    (its results function is made to fail), the table's PyBullet cells are dashes, and a variant
+    that changes PyBullet is refused before any work."""
+    from benchmarks import fidelity_gap as fg
+    names = ("baseline", "surrogate-reseeded")
+    full = fg.run(str(tiny_ckpt), "table1", 1, 0, names, max_steps=30, progress=False)
+
+    def no_bullet(*a, **k):
+        raise AssertionError("PyBullet ran under surrogate_only")
+    monkeypatch.setattr(fg, "_bullet_results", no_bullet)
+    doc = fg.run(str(tiny_ckpt), "table1", 1, 0, names, max_steps=30, progress=False, surrogate_only=True)
+    for a, b in zip(full["rows"], doc["rows"]):
+        assert (a["SR_surrogate"], a["self_surrogate"], a["kinds_surrogate"]) == (
+            b["SR_surrogate"], b["self_surrogate"], b["kinds_surrogate"])
+        assert math.isnan(b["SR_pybullet"]) and math.isnan(b["agreement"])
+    assert [r["surrogate"] for r in doc["variants"][1]["records"]] == [
+        r["surrogate"] for r in full["variants"][1]["records"]]
+    row = fg.markdown(doc).splitlines()[-1]
+    assert row.startswith("| surrogate-reseeded |") and "| – |" in row
+    assert fg.main(["--checkpoint", str(tiny_ckpt), "--surrogate-only", "--variants", "baseline,pybullet-480hz"]) == 2
+    assert "leave PyBullet alone" in capsys.readouterr().err
+
+
 def test_bullet_results_in_worker_processes_equal_one_process(tiny_ckpt):
     """``bullet_results`` with two spawned worker processes gives the same per-trial outcomes, steps
     and hits as one process: each episode's LiDAR noise comes from its own (seed, episode) stream.
