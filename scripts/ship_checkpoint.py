@@ -17,15 +17,18 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import sys
 from pathlib import Path
 from typing import Annotated, Optional
 
 import tyro
 
-from lstp_jax import checkpoint
-from lstp_jax.cli import parse
-from lstp_jax.ppo import PPOConfig
-from lstp_jax.train import REWARD_OVERRIDES, metrics_rows, write_metrics
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from lstp_jax import checkpoint  # noqa: E402
+from lstp_jax.cli import parse  # noqa: E402
+from lstp_jax.ppo import PPOConfig  # noqa: E402
+from lstp_jax.train import REWARD_OVERRIDES, metrics_rows, write_metrics  # noqa: E402
 
 
 def ship(run: Path, dest: Path, update: int | None = None) -> Path:
