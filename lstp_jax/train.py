@@ -620,15 +620,10 @@ RECIPES: dict[str, dict] = {
 ``demo``: the embedded default (used when ``--recipe`` is not given); ``spec``: the
 ``TrainConfig`` defaults, i.e. the spec's; ``lstp-nav``: LSTP-Net through the curriculum after a
 DAgger warm start from the planner expert (attempt 18: +15.8 points on table2-orig and +6.4 on
-table1 against ``lstp-nav-ppo``, screening means of two seeds; since attempt 26 with PPO's step size
-started at 1e-5 and a KL target of 0.02); ``lstp-nav-ppo``: the same with
+table1 against ``lstp-nav-ppo``, screening means of two seeds); ``lstp-nav-ppo``: the same with
 pure PPO from a random network, as the paper trains (``lstp-nav`` before attempt 18). What each
 setting is for and the experiments behind it are in docs/training-log.md."""
-RECIPES["lstp-nav"] = dict(
-    RECIPES["lstp-nav-ppo"], warm_start="dagger",
-    # the KL rule's step size started at its floor, so the first update keeps the clone (attempt 24),
-    # and a KL target of 0.02 (attempt 26: screening means 63.7 / 69.6 against attempt 18's 62.9 / 69.4)
-    ppo=dataclasses.replace(RECIPES["lstp-nav-ppo"]["ppo"], lr=1e-5, target_kl=0.02))
+RECIPES["lstp-nav"] = dict(RECIPES["lstp-nav-ppo"], warm_start="dagger")
 
 
 def main(argv: list[str] | None = None) -> None:

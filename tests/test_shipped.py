@@ -15,8 +15,7 @@ from lstp_jax import checkpoint
 from lstp_jax.networks import command_from_action
 
 ROOT = Path(__file__).resolve().parents[1] / "checkpoints"
-SHIPPED = {"lstp": ("lstp", "hs"), "lstp-a14": ("lstp", "hs"), "lstp-a18": ("lstp", "hs"),
-           "lstp-recipe-s1": ("lstp", "hs"),
+SHIPPED = {"lstp": ("lstp", "hs"), "lstp-a14": ("lstp", "hs"), "lstp-recipe-s1": ("lstp", "hs"),
            "lstp-ppo": ("lstp", "hs"), "lstp-ppo-s1": ("lstp", "hs"), "lstp-swap": ("lstp", "hs"), "gru": ("gru", "hs"),
            "linear": ("linear", "hs"), "cnn": ("cnn", "conventional"), "lstp-conventional": ("lstp", "conventional")}
 PRE_CHECKSUM = {"gru", "linear", "cnn", "lstp-conventional"}
@@ -33,12 +32,9 @@ PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, a
     # lstp-recipe-s1 until session 9), digests from the same loader
     "lstp-ppo": ("6abd6da5dc6e204eeb9338f6997c45a4cfd6bf2a63c1783ba9387de6800fc268", 1350789),
     "lstp-ppo-s1": ("1a26e16d980f88f31c8579488eb913736155a90bbf728ea24f43d0177a11fc85", 1350789),
-    # attempt 18 (session 9): the recipe with its DAgger warm start, seed 0 (checkpoints/lstp until session 17)
-    "lstp-a18": ("b09ad5b525182fa7aa74a39f09cdd87e883d29e5d1ea0e1e7d5644ddeea94e45", 1350789),
-    # attempt 26 (session 17): the recipe with PPO's step size started at 1e-5 and a KL target of 0.02,
-    # seeds 0 and 1, final checkpoints
-    "lstp": ("4caf15273fac4226062f62f482c69c1f9fea6a814f2f3d4f7ff8c016b687c97b", 1350789),
-    "lstp-recipe-s1": ("cc6b0968d60fb779e165385e1809f5102930d2a4fdd6f1aa9694f8b7c8b4708c", 1350789),
+    # attempt 18 (session 9): the recipe with its DAgger warm start, seeds 0 and 1, final checkpoints
+    "lstp": ("b09ad5b525182fa7aa74a39f09cdd87e883d29e5d1ea0e1e7d5644ddeea94e45", 1350789),
+    "lstp-recipe-s1": ("ae5fd5411cb77d79c8b1de8a264ed8d73de27cb4370610dafe9754ed90e0b127", 1350789),
 }
 
 
