@@ -6,9 +6,12 @@ their mean SR per run, the mean over runs, and whether it reaches the bar.
 For every run, the newest ``--last`` checkpoints are evaluated with ``lstp_jax.evaluate``
 (deterministic actions, evaluation seed ``--seed``, kept apart from the final seed 0) on
 ``table2-orig`` (``--table2-orig-episodes`` scenes of 10 robots) and ``table1``
-(``--table1-episodes`` scenes). The rule of attempts 17-24 (docs/training-log.md): a change is
+(``--table1-episodes`` scenes). The rule of attempts 17-26 (docs/training-log.md): a change is
 kept only if the mean over runs of the per-run tail means reaches the bar on **both** protocols;
-the default bars are attempt 18's two-seed means (62.9 and 69.4). With ``--out`` each run's
+the default bars are attempt 18's two-seed means (62.9 and 69.4). Since attempt 26 the final
+checkpoints, the ones that ship, must also reach attempt 18's final checkpoints on the same trials:
+the mean over runs of each run's newest checkpoint against ``--final-bar-table2-orig`` /
+``--final-bar-table1`` (64.0 and 73.5). With ``--out`` each run's
 tables and JSON are written as ``tail_<run>_<protocol>_s<seed>.txt`` / ``.json`` (the JSON
 records the ``lstp_jax.evaluate`` command behind it).
 
@@ -53,6 +56,10 @@ class ScreenConfig:
     """the SR % the mean over runs must reach on table2-orig (attempt 18's two-seed mean)"""
     bar_table1: float = 69.4
     """the SR % the mean over runs must reach on table1 (attempt 18's two-seed mean)"""
+    final_bar_table2_orig: float = 64.0
+    """the SR % the runs' final checkpoints must reach on table2-orig, mean over runs (attempt 18's: 77, 51)"""
+    final_bar_table1: float = 73.5
+    """the SR % the runs' final checkpoints must reach on table1, mean over runs (attempt 18's: 76, 71)"""
     max_steps: Optional[int] = None
     """T_max in 60 Hz steps (None: the protocols' own; a smaller value only for quick checks)"""
     out: Optional[str] = None
@@ -80,7 +87,8 @@ def screen(cfg: ScreenConfig) -> dict:
     for n, flag in ((cfg.table2_orig_episodes, "--table2-orig-episodes"), (cfg.table1_episodes, "--table1-episodes")):
         if n < 1:
             raise SystemExit(f"error: {flag} {n} is invalid; allowed: >= 1")
-    for b, flag in ((cfg.bar_table2_orig, "--bar-table2-orig"), (cfg.bar_table1, "--bar-table1")):
+    for b, flag in ((cfg.bar_table2_orig, "--bar-table2-orig"), (cfg.bar_table1, "--bar-table1"),
+                    (cfg.final_bar_table2_orig, "--final-bar-table2-orig"), (cfg.final_bar_table1, "--final-bar-table1")):
         if not (math.isfinite(b) and 0.0 <= b <= 100.0):
             raise SystemExit(f"error: {flag} {b} is invalid; allowed: a SR % in [0, 100]")
     if not cfg.runs:
@@ -95,6 +103,7 @@ def screen(cfg: ScreenConfig) -> dict:
         out.mkdir(parents=True, exist_ok=True)
     protocols = {"table2-orig": cfg.table2_orig_episodes, "table1": cfg.table1_episodes}
     bars = {"table2-orig": cfg.bar_table2_orig, "table1": cfg.bar_table1}
+    final_bars = {"table2-orig": cfg.final_bar_table2_orig, "table1": cfg.final_bar_table1}
     per_ckpt: dict[str, dict[str, list[float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for run, ckpts in tails.items():
@@ -117,7 +126,10 @@ def screen(cfg: ScreenConfig) -> dict:
                 print(f"{_label(run)} {proto}: {', '.join(f'{v:.1f}' for v in per_ckpt[run][proto])}",
                       file=sys.stderr, flush=True)
     run_means = {p: [sum(per_ckpt[r][p]) / len(per_ckpt[r][p]) for r in cfg.runs] for p in protocols}
-    over, ok = verdict(run_means, bars)
+    over, ok_tail = verdict(run_means, bars)
+    finals = {p: [per_ckpt[r][p][-1] for r in cfg.runs] for p in protocols}  # the newest checkpoint of each run
+    over_final, ok_final = verdict(finals, final_bars)
+    ok = ok_tail and ok_final
     lines = [f"Screening: the last {cfg.last} checkpoints of each run, evaluation seed {cfg.seed}, "
              f"SR % (table2-orig {cfg.table2_orig_episodes * 10} agent-trials, table1 {cfg.table1_episodes})", "",
              "| run | table2-orig | mean | table1 | mean |", "|---|---|---|---|---|"]
@@ -128,11 +140,18 @@ def screen(cfg: ScreenConfig) -> dict:
         lines.append(f"| `{_label(r)}` | " + " | ".join(cells) + " |")
     lines.append(f"| mean of the runs | | {over['table2-orig']:.1f} (bar {bars['table2-orig']:.1f}) | "
                  f"| {over['table1']:.1f} (bar {bars['table1']:.1f}) |")
-    lines += ["", f"verdict: {'passes' if ok else 'fails'} the bar "
-                  f"({'both protocols reach it' if ok else 'not every protocol reaches it'})"]
+    lines.append(f"| final checkpoints, mean of the runs | {', '.join(f'{v:.0f}' for v in finals['table2-orig'])} | "
+                 f"{over_final['table2-orig']:.1f} (bar {final_bars['table2-orig']:.1f}) | "
+                 f"{', '.join(f'{v:.0f}' for v in finals['table1'])} | "
+                 f"{over_final['table1']:.1f} (bar {final_bars['table1']:.1f}) |")
+    why = ("the tail means and the final checkpoints reach every bar" if ok else
+           "the tail means fall short" if not ok_tail and ok_final else
+           "the final checkpoints fall short" if ok_tail else "the tail means and the final checkpoints fall short")
+    lines += ["", f"verdict: {'passes' if ok else 'fails'} the bar ({why})"]
     print("\n".join(lines))
     report = {"runs": list(cfg.runs), "checkpoints": tails, "per_checkpoint_SR": per_ckpt, "run_means": run_means,
-              "mean_of_runs": over, "bars": bars, "passes": ok, "seed": cfg.seed}
+              "mean_of_runs": over, "bars": bars, "final_SR": finals, "mean_of_finals": over_final,
+              "final_bars": final_bars, "passes_tail": ok_tail, "passes_final": ok_final, "passes": ok, "seed": cfg.seed}
     if out is not None:
         (out / f"screen_s{cfg.seed}.json").write_text(json.dumps(report, indent=2))
     return report

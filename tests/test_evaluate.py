@@ -320,6 +320,8 @@ def test_screen_tail_rule_and_on_a_run(run_dir, tmp_path, capsys):
                  "--max-steps", "20", "--out", str(out)]) == 0
     rep = json.loads((out / "screen_s3.json").read_text())
     assert set(rep["run_means"]) == {"table2-orig", "table1"} and rep["passes"] is False  # 20 steps: no arrival
+    assert rep["final_SR"] == {p: [v[-1]] for p, v in rep["per_checkpoint_SR"][str(run_dir)].items()}
+    assert rep["final_bars"] == {"table2-orig": 64.0, "table1": 73.5} and rep["passes_final"] is False
     name = Path(run_dir).resolve().name
     doc = json.loads((out / f"tail_{name}_table1_s3.json").read_text())
     assert len(doc["results"]) == 1 and doc["results"][0]["trials"] == 2 and "--seed 3" in doc["command"]
@@ -331,6 +333,8 @@ def test_screen_tail_rule_and_on_a_run(run_dir, tmp_path, capsys):
         main([str(tmp_path / "nowhere")])
     with pytest.raises(SystemExit, match="--bar-table1"):
         main([str(run_dir), "--bar-table1", "120"])
+    with pytest.raises(SystemExit, match="--final-bar-table1"):
+        main([str(run_dir), "--final-bar-table1", "-1"])
 
 
 def test_plot_convention_reads_passing_tables(tmp_path, capsys):
