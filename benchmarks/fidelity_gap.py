@@ -128,6 +128,11 @@ def changes_pybullet(v: Variant) -> bool:
     return bool(v.bullet) or v.robot != RobotParams() or v.bullet_noise_offset != 0 or v.shared
 
 
+def _kinds(counts: dict) -> str:
+    """Collision counts by what was hit, as 'robot/obstacle/wall'."""
+    return "/".join(str(counts[k]) for k in HIT_KIND_NAMES)
+
+
 def run(checkpoint: str, protocol: str, episodes: int, seed: int = 0, variants=VARIANT_NAMES,
         max_steps: int | None = None, progress: bool = True, workers: int = 1, surrogate_only: bool = False) -> dict:
     """Every variant of ``variants`` on the same ``episodes`` scenes; returns the JSON document.
@@ -165,12 +170,12 @@ def run(checkpoint: str, protocol: str, episodes: int, seed: int = 0, variants=V
             base = (sur, bul)
         self_sur = 100 * pe.compare(base[0], sur)["agreement"]
         if bul is None:
-            ks = metrics.collision_kinds(pe.records_with_hits(sur))
-            rows.append({"variant": name, "SR_surrogate": pe.summarize(sur)["SR"], "SR_pybullet": math.nan,
-                         "gap": math.nan, "agreement": math.nan,
-                         "kinds_surrogate": "/".join(str(ks[k]) for k in HIT_KIND_NAMES), "kinds_pybullet": "–",
+            recs, summary = pe.records_with_hits(sur), pe.summarize(sur)
+            ks = metrics.collision_kinds(recs)
+            rows.append({"variant": name, "SR_surrogate": summary["SR"], "SR_pybullet": math.nan,
+                         "gap": math.nan, "agreement": math.nan, "kinds_surrogate": _kinds(ks), "kinds_pybullet": "–",
                          "self_surrogate": self_sur, "self_pybullet": math.nan})
-            out.append({"variant": name, "change": v.change, "surrogate": pe.summarize(sur),
+            out.append({"variant": name, "change": v.change, "surrogate": summary,
                         "collision_kinds": {"surrogate": ks}, "wall_s": time.time() - t0,
                         "agreement_with_first_variant": {"surrogate": self_sur / 100},
                         "noise_offset": {"surrogate": v.noise_offset},
@@ -178,7 +183,7 @@ def run(checkpoint: str, protocol: str, episodes: int, seed: int = 0, variants=V
                         "collision_distance": {"surrogate": sur_cfg.reward.collision_distance},
                         "records": [{"episode": rs["episode"], "agent": rs["agent"], "surrogate": rs["outcome"],
                                      "surrogate_steps": rs["steps"], "surrogate_hit": rs["hit"]}
-                                    for rs in pe.records_with_hits(sur)]})
+                                    for rs in recs]})
             if progress:
                 print(f"{name}: SR {rows[-1]['SR_surrogate']:.1f} (surrogate), agreement with the first variant "
                       f"{self_sur:.1f} %", file=sys.stderr)
@@ -188,8 +193,7 @@ def run(checkpoint: str, protocol: str, episodes: int, seed: int = 0, variants=V
         ck = cmp["collision_kinds"]
         rows.append({"variant": name, "SR_surrogate": cmp["surrogate"]["SR"], "SR_pybullet": cmp["pybullet"]["SR"],
                      "gap": cmp["gap"]["SR"], "agreement": 100 * cmp["agreement"],
-                     "kinds_surrogate": "/".join(str(ck["surrogate"][k]) for k in HIT_KIND_NAMES),
-                     "kinds_pybullet": "/".join(str(ck["pybullet"][k]) for k in HIT_KIND_NAMES),
+                     "kinds_surrogate": _kinds(ck["surrogate"]), "kinds_pybullet": _kinds(ck["pybullet"]),
                      "self_surrogate": self_sur, "self_pybullet": self_bul})
         out.append({"variant": name, "change": v.change, **cmp, "wall_s": time.time() - t0,
                     "agreement_with_first_variant": {"surrogate": self_sur / 100, "pybullet": self_bul / 100},

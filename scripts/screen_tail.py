@@ -144,9 +144,8 @@ def screen(cfg: ScreenConfig) -> dict:
                  f"{over_final['table2-orig']:.1f} (bar {final_bars['table2-orig']:.1f}) | "
                  f"{', '.join(f'{v:.0f}' for v in finals['table1'])} | "
                  f"{over_final['table1']:.1f} (bar {final_bars['table1']:.1f}) |")
-    why = ("the tail means and the final checkpoints reach every bar" if ok else
-           "the tail means fall short" if not ok_tail and ok_final else
-           "the final checkpoints fall short" if ok_tail else "the tail means and the final checkpoints fall short")
+    short = [part for part, passed in (("the tail means", ok_tail), ("the final checkpoints", ok_final)) if not passed]
+    why = "the tail means and the final checkpoints reach every bar" if ok else " and ".join(short) + " fall short"
     lines += ["", f"verdict: {'passes' if ok else 'fails'} the bar ({why})"]
     print("\n".join(lines))
     report = {"runs": list(cfg.runs), "checkpoints": tails, "per_checkpoint_SR": per_ckpt, "run_means": run_means,
