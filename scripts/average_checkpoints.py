@@ -2,12 +2,15 @@
 weight average of a training tail, "SWA"), which ``lstp_jax.evaluate`` and ``python -m export``
 load like any other.
 
-    python scripts/average_checkpoints.py RUN DEST [--last 5]
+    python scripts/average_checkpoints.py RUN DEST [--last 5] [--windows 1]
 
 All K checkpoints must come from one run (the same network, one lineage); the result is written
 as ``DEST/checkpoints/step_<newest update>`` with the newest checkpoint's metadata plus
 ``averaged_from`` (the updates and parameter digests that went in). No runner state is written:
-an average is for evaluation and shipping, not for ``--resume``.
+an average is for evaluation and shipping, not for ``--resume``. With ``--windows N`` it writes N
+sliding averages into DEST, each of ``--last`` consecutive checkpoints, ending at each of the newest
+N checkpoints: the averaged policy the run would have given had it stopped there
+(``scripts/screen_tail.py DEST`` then screens them like a run's tail).
 """
 from __future__ import annotations
 
@@ -26,19 +29,21 @@ from lstp_jax import checkpoint  # noqa: E402
 from lstp_jax.cli import parse  # noqa: E402
 
 
-def tail_checkpoints(run: str | Path, last: int) -> list[Path]:
-    """The newest ``last`` checkpoint folders of ``run``, oldest first."""
+def tail_checkpoints(run: str | Path, last: int, skip: int = 0) -> list[Path]:
+    """The newest ``last`` checkpoint folders of ``run`` before its newest ``skip`` ones, oldest first."""
     steps = checkpoint.complete_checkpoints(run)
-    if len(steps) < last:
-        raise SystemExit(f"error: {run} has {len(steps)} checkpoint(s); --last {last} asks for more")
-    return steps[-last:]
+    if len(steps) < last + skip:
+        what = f"--last {last}" + (f" with {skip} newer one(s) after them" if skip else "")
+        raise SystemExit(f"error: {run} has {len(steps)} checkpoint(s); {what} asks for more")
+    return steps[len(steps) - skip - last:len(steps) - skip]
 
 
-def average(run: str | Path, dest: str | Path, last: int = 5) -> Path:
-    """Write the uniform average of the last ``last`` checkpoints of ``run`` to ``dest``."""
+def average(run: str | Path, dest: str | Path, last: int = 5, skip: int = 0) -> Path:
+    """Write the uniform average of ``last`` consecutive checkpoints of ``run`` to ``dest``: the
+    newest ones, or with ``skip`` those ending ``skip`` checkpoints before the newest."""
     if last < 1:
         raise SystemExit(f"error: --last {last} is invalid; allowed: >= 1")
-    cks = tail_checkpoints(run, last)
+    cks = tail_checkpoints(run, last, skip)
     loaded = [checkpoint.load(c) for c in cks]
     structs = {jax.tree.structure(p.params) for p in loaded}
     if len(structs) != 1 or len({p.policy for p in loaded}) != 1:
@@ -64,6 +69,8 @@ class AverageConfig:
     """folder to write the averaged checkpoint into (as DEST/checkpoints/step_N)"""
     last: int = 5
     """how many of the newest checkpoints go into the average"""
+    windows: int = 1
+    """how many sliding averages to write, ending at each of the newest ``windows`` checkpoints"""
 
 
 def main(argv=None) -> int:
@@ -72,8 +79,12 @@ def main(argv=None) -> int:
     if not Path(args.run).is_dir():
         print(f"error: run folder {args.run!r} does not exist", file=sys.stderr)
         return 2
-    path = average(args.run, args.dest, args.last)
-    print(f"wrote {path} (average of the last {args.last} checkpoints of {args.run})")
+    if args.windows < 1:
+        print(f"error: --windows {args.windows} is invalid; allowed: >= 1", file=sys.stderr)
+        return 2
+    for skip in range(args.windows - 1, -1, -1):  # oldest window first
+        path = average(args.run, args.dest, args.last, skip)
+        print(f"wrote {path} (average of {args.last} checkpoints of {args.run}, ending {skip} before the newest)")
     return 0
 
 

@@ -212,6 +212,18 @@ def test_ship_a_selected_checkpoint_with_its_lineage(tmp_path):
     assert not np.array_equal(jax.tree.leaves(avg.params)[0], jax.tree.leaves(srcs[-1])[0])
     with pytest.raises(SystemExit, match="--last 9 asks for more"):
         avg_main([str(warm), str(tmp_path / "avg2"), "--last", "9"])
+    # sliding windows: the averages of updates (1, 2) and (2, 3), each in its own step folder
+    assert avg_main([str(warm), str(tmp_path / "win"), "--last", "2", "--windows", "2"]) == 0
+    wins = checkpoint.complete_checkpoints(tmp_path / "win")
+    assert [checkpoint.load(w).meta["update"] for w in wins] == [2, 3]
+    for w, pair in zip(wins, ((0, 1), (1, 2))):
+        got = checkpoint.load(w)
+        assert [a["update"] for a in got.meta["averaged_from"]] == [u + 1 for u in pair]
+        for x, *ys in zip(jax.tree.leaves(got.params), *[jax.tree.leaves(srcs[i]) for i in pair]):
+            np.testing.assert_allclose(x, np.mean(ys, 0), rtol=1e-6, atol=1e-7)
+    with pytest.raises(SystemExit, match="with 1 newer one"):
+        avg_main([str(warm), str(tmp_path / "win2"), "--last", "3", "--windows", "2"])
+    assert avg_main([str(warm), str(tmp_path / "win3"), "--windows", "0"]) == 2
     assert avg_main([str(tmp_path / "nowhere"), str(tmp_path / "avg3")]) == 2
 
 
