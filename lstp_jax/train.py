@@ -610,6 +610,9 @@ RECIPES: dict[str, dict] = {
         min_stage_updates=20, max_stage_updates=150, curriculum_signal="trials",
         num_envs=128, num_envs_multi=16, stagger_resets=True,  # many scenes per update, spread re-draws
         init_log_std=-1.0, reward_calibration="calibrated",
+        # float32 matmuls, as every recorded run (attempts 15-28): `auto` would pick bfloat16 on a CPU with
+        # native bfloat16, 1.2x faster there but a different, unmeasured training (training log, attempt 28)
+        compute_dtype="float32",
         ppo=PPOConfig(rollout_len=32, ent_coef=0.0),  # with the KL-adaptive step size (SPEC §8)
         # 2.5 M agent-steps: 70-105 min per run with two runs at once on the 2-core CPU (attempts 16,
         # 18: 470-720 agent-steps/s each), inside the 2.5 h budget of one run and its evaluation
