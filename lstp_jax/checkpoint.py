@@ -358,3 +358,35 @@ def restore_runner(ckpt: Path, target: Any) -> Any:
                               f"continue training from them)") from None
     _check_sum(ckpt, read_meta(ckpt), "runner_sha256", jax.device_get(runner), "runner")
     return runner
+
+
+def tail(run: str | Path, last: int, skip: int = 0) -> list[Path]:
+    """The ``last`` consecutive complete checkpoints of ``run`` that end ``skip`` checkpoints
+    before its newest (``skip`` 0: the newest ``last``), oldest first."""
+    if last < 1 or skip < 0:
+        raise CheckpointError(f"a tail of {last} checkpoint(s) ending {skip} before the newest is invalid; "
+                              f"allowed: last >= 1, skip >= 0")
+    steps = complete_checkpoints(run)
+    if len(steps) < last + skip:
+        what = f"{last} checkpoint(s)" + (f" with {skip} newer one(s) after them" if skip else "")
+        raise CheckpointError(f"{run} has {len(steps)} complete checkpoint(s); {what} asks for more")
+    return steps[len(steps) - skip - last:len(steps) - skip]
+
+
+def average(run: str | Path, dest: str | Path, last: int, skip: int = 0) -> Path:
+    """Write the uniform average of the policy parameters of ``tail(run, last, skip)`` (a weight
+    average of a training tail, "SWA") as ``dest``'s checkpoint of the newest of them, with that
+    checkpoint's metadata plus ``averaged_from`` (each one's update and parameter digest). No runner
+    state: an average is for evaluation and shipping, not for resuming."""
+    cks = tail(run, last, skip)
+    loaded = [load(c) for c in cks]
+    if len({jax.tree.structure(p.params) for p in loaded}) != 1 or len({p.policy for p in loaded}) != 1:
+        raise CheckpointError(f"the checkpoints of {run} do not share one network; cannot average them")
+    avg = jax.tree.map(lambda *xs: np.mean(np.stack([np.asarray(x, np.float64) for x in xs]), 0)
+                       .astype(np.asarray(xs[0]).dtype), *[p.params for p in loaded])
+    meta = dict(loaded[-1].meta)
+    meta.pop("params_sha256", None)
+    meta.pop("runner_sha256", None)
+    meta["averaged_from"] = [{"checkpoint": str(c), "update": int(p.meta.get("update", -1)),
+                              "params_sha256": p.meta.get("params_sha256")} for c, p in zip(cks, loaded)]
+    return save(dest, int(loaded[-1].meta.get("update", len(cks))), avg, None, meta, keep=0)

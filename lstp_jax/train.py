@@ -145,13 +145,17 @@ class TrainConfig:
     """continue the run in this folder after a stop (same steps, optimiser, stage and RNG)"""
     overwrite: bool = False
     """start afresh in an --out folder that already holds a run: delete its run files first
-    (config.json, metrics.csv, command.txt, curriculum.log, checkpoints/, tb/)"""
+    (config.json, metrics.csv, command.txt, curriculum.log, checkpoints/, tb/, imitation/, average/)"""
     chunk_updates: int = 1
     """PPO updates per compiled chunk (the Python loop logs between chunks)"""
     checkpoint_every: int = 10
     """updates between checkpoints (and always at the end)"""
     keep_checkpoints: int = 3
     """checkpoints kept in the run folder, the newest (0 keeps every one)"""
+    average_last: int = 0
+    """with K >= 1, the run's end also writes the uniform weight average of its last K checkpoints
+    (``checkpoint.average``; updates --checkpoint-every apart) as OUT/average, a checkpoint that
+    ``lstp_jax.evaluate OUT/average`` loads (fewer if the run has fewer); 0: none"""
     net_hidden: int = 256
     """hidden size of the encoder (SPEC: 256)"""
     compute_dtype: Literal["auto", "float32", "bfloat16"] = "auto"
@@ -211,6 +215,10 @@ class TrainConfig:
         need(self.chunk_updates >= 1, "chunk_updates", self.chunk_updates, ">= 1")
         need(self.checkpoint_every >= 1, "checkpoint_every", self.checkpoint_every, ">= 1")
         need(self.keep_checkpoints >= 0, "keep_checkpoints", self.keep_checkpoints, ">= 0")
+        need(self.average_last >= 0, "average_last", self.average_last, ">= 0 (0: no average)")
+        need(self.average_last == 0 or self.keep_checkpoints == 0 or self.keep_checkpoints >= self.average_last,
+             "keep_checkpoints", self.keep_checkpoints, f"0 (all) or >= --average-last ({self.average_last}), "
+             f"so that the checkpoints to average are kept")
         need(self.net_hidden >= 4 and self.net_hidden % 4 == 0, "net_hidden", self.net_hidden,
              "a multiple of 4 (attention heads) >= 4")
         need(math.isfinite(self.init_log_std) and -5.0 <= self.init_log_std <= 2.0, "init_log_std",
@@ -306,7 +314,7 @@ class TrainConfig:
 RESUME_MAY_CHANGE = frozenset({
     "total_steps", "curriculum", "advance_sr", "advance_window", "min_stage_updates", "max_stage_updates",
     "out", "resume", "overwrite", "recipe", "init_params", "chunk_updates", "checkpoint_every", "keep_checkpoints",
-    "progress", "tensorboard", "devices", "compute_dtype", "curriculum_signal"})
+    "average_last", "progress", "tensorboard", "devices", "compute_dtype", "curriculum_signal"})
 """The schedule fields a ``--resume`` may change; any other field that differs from the run's is refused."""
 
 METRIC_KEYS = ("update", "agent_steps", "stage", "SR", "CR", "TR", "episodes", "return", "reward_per_step",
@@ -510,10 +518,16 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
             tb.close()
     if saved is not None:
         print(f"saved {saved}", flush=True)
+        if cfg.average_last and agent_steps >= cfg.total_steps:
+            k = min(cfg.average_last, len(ckpt_mod.complete_checkpoints(run)))
+            if (run / "average").exists():
+                shutil.rmtree(run / "average")
+            avg = ckpt_mod.average(run, run / "average", k)
+            print(f"saved {avg} (the weight average of the last {k} checkpoints)", flush=True)
     return run
 
 
-RUN_FILES = ("config.json", "metrics.csv", "command.txt", "curriculum.log", "checkpoints", "tb", "imitation")
+RUN_FILES = ("config.json", "metrics.csv", "command.txt", "curriculum.log", "checkpoints", "tb", "imitation", "average")
 """What ``train`` writes into a run folder (and ``--overwrite`` deletes)."""
 
 

@@ -19,8 +19,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
-import jax
-import numpy as np
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -30,33 +28,23 @@ from lstp_jax.cli import parse  # noqa: E402
 
 
 def tail_checkpoints(run: str | Path, last: int, skip: int = 0) -> list[Path]:
-    """The newest ``last`` checkpoint folders of ``run`` before its newest ``skip`` ones, oldest first."""
-    steps = checkpoint.complete_checkpoints(run)
-    if len(steps) < last + skip:
-        what = f"--last {last}" + (f" with {skip} newer one(s) after them" if skip else "")
-        raise SystemExit(f"error: {run} has {len(steps)} checkpoint(s); {what} asks for more")
-    return steps[len(steps) - skip - last:len(steps) - skip]
+    """``checkpoint.tail`` with its error as this command line's (``--last``)."""
+    try:
+        return checkpoint.tail(run, last, skip)
+    except checkpoint.CheckpointError as e:
+        raise SystemExit(f"error: --last {last}: {e}")
 
 
 def average(run: str | Path, dest: str | Path, last: int = 5, skip: int = 0) -> Path:
-    """Write the uniform average of ``last`` consecutive checkpoints of ``run`` to ``dest``: the
-    newest ones, or with ``skip`` those ending ``skip`` checkpoints before the newest."""
+    """``checkpoint.average`` (the uniform weight average of ``last`` consecutive checkpoints of
+    ``run``, ending ``skip`` before the newest) with its errors as this command line's."""
     if last < 1:
         raise SystemExit(f"error: --last {last} is invalid; allowed: >= 1")
-    cks = tail_checkpoints(run, last, skip)
-    loaded = [checkpoint.load(c) for c in cks]
-    structs = {jax.tree.structure(p.params) for p in loaded}
-    if len(structs) != 1 or len({p.policy for p in loaded}) != 1:
-        raise SystemExit(f"error: the checkpoints of {run} do not share one network; cannot average")
-    avg = jax.tree.map(lambda *xs: (np.mean(np.stack([np.asarray(x, np.float64) for x in xs]), 0)
-                                    .astype(np.asarray(xs[0]).dtype)), *[p.params for p in loaded])
-    meta = dict(loaded[-1].meta)
-    meta.pop("params_sha256", None)
-    meta.pop("runner_sha256", None)
-    meta["averaged_from"] = [{"checkpoint": str(c), "update": int(p.meta.get("update", -1)),
-                              "params_sha256": p.meta.get("params_sha256")} for c, p in zip(cks, loaded)]
-    update = int(loaded[-1].meta.get("update", len(cks)))
-    return checkpoint.save(dest, update, avg, None, meta, keep=0)
+    tail_checkpoints(run, last, skip)
+    try:
+        return checkpoint.average(run, dest, last, skip)
+    except checkpoint.CheckpointError as e:
+        raise SystemExit(f"error: {e}")
 
 
 @dataclass(frozen=True)

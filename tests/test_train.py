@@ -173,7 +173,7 @@ def test_ship_a_selected_checkpoint_with_its_lineage(tmp_path):
     sys.path.insert(0, str(os.path.join(os.path.dirname(__file__), "..", "scripts")))
     from ship_checkpoint import ship
     base = train(TrainConfig(**TINY, total_steps=16, out=str(tmp_path / "base")), command="python -m lstp_jax.train A")
-    warm = train(TrainConfig(**TINY, total_steps=48, keep_checkpoints=5, out=str(tmp_path / "warm"),
+    warm = train(TrainConfig(**TINY, total_steps=48, keep_checkpoints=5, average_last=2, out=str(tmp_path / "warm"),
                              init_params=str(base), r_collision=-20.0), command="python -m lstp_jax.train B")
     dest = ship(warm, tmp_path / "ship", update=2)
     pol = checkpoint.load(dest)
@@ -210,8 +210,15 @@ def test_ship_a_selected_checkpoint_with_its_lineage(tmp_path):
     for x, *ys in zip(jax.tree.leaves(avg.params), *[jax.tree.leaves(p) for p in srcs]):
         np.testing.assert_allclose(x, np.mean(ys, 0), rtol=1e-6, atol=1e-7)
     assert not np.array_equal(jax.tree.leaves(avg.params)[0], jax.tree.leaves(srcs[-1])[0])
-    with pytest.raises(SystemExit, match="--last 9 asks for more"):
+    with pytest.raises(SystemExit, match="--last 9: .* 3 complete checkpoint.*asks for more"):
         avg_main([str(warm), str(tmp_path / "avg2"), "--last", "9"])
+    # --average-last 2: the run's end wrote the average of its last two checkpoints as OUT/average
+    run_avg = checkpoint.load(warm / "average")
+    assert [a["update"] for a in run_avg.meta["averaged_from"]] == [2, 3] and run_avg.meta["update"] == 3
+    for x, *ys in zip(jax.tree.leaves(run_avg.params), *[jax.tree.leaves(p) for p in srcs[1:]]):
+        np.testing.assert_allclose(x, np.mean(ys, 0), rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="--keep-checkpoints = 1 is invalid.*--average-last \\(2\\)"):
+        TrainConfig(**TINY, keep_checkpoints=1, average_last=2).validate()
     # sliding windows: the averages of updates (1, 2) and (2, 3), each in its own step folder
     assert avg_main([str(warm), str(tmp_path / "win"), "--last", "2", "--windows", "2"]) == 0
     wins = checkpoint.complete_checkpoints(tmp_path / "win")
@@ -221,7 +228,7 @@ def test_ship_a_selected_checkpoint_with_its_lineage(tmp_path):
         assert [a["update"] for a in got.meta["averaged_from"]] == [u + 1 for u in pair]
         for x, *ys in zip(jax.tree.leaves(got.params), *[jax.tree.leaves(srcs[i]) for i in pair]):
             np.testing.assert_allclose(x, np.mean(ys, 0), rtol=1e-6, atol=1e-7)
-    with pytest.raises(SystemExit, match="with 1 newer one"):
+    with pytest.raises(SystemExit, match="3 checkpoint.* with 1 newer one.* asks for more"):
         avg_main([str(warm), str(tmp_path / "win2"), "--last", "3", "--windows", "2"])
     assert avg_main([str(warm), str(tmp_path / "win3"), "--windows", "0"]) == 2
     assert avg_main([str(tmp_path / "nowhere"), str(tmp_path / "avg3")]) == 2
