@@ -243,8 +243,15 @@ def test_last_frame_attention_is_flax_multihead_attention(dtype, tol):
     w = jnp.asarray(rng.standard_normal((16, 32)), jnp.float32)
     g_ours = jax.grad(lambda p: jnp.sum(f_ours(p, h) * w))(p)
     g_ref = jax.grad(lambda p: jnp.sum(f_ref(p, h) * w))(p)
-    for a, b in zip(jax.tree.leaves(g_ours), jax.tree.leaves(g_ref)):
+    scale = max(float(np.abs(np.asarray(b)).max()) for b in jax.tree.leaves(g_ref))
+    for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(g_ours)[0], jax.tree.leaves(g_ref)):
         a, b = np.asarray(a), np.asarray(b)
+        if jax.tree_util.keystr(path) == "['params']['key']['bias']":
+            # exactly zero in exact arithmetic (a key bias adds q . b_k to every logit of a query, and
+            # softmax ignores a common shift): both sides are rounding noise at the gradient's scale,
+            # whose digits depend on the CPU's summation order
+            assert np.abs(a).max() <= tol * 10 * scale and np.abs(b).max() <= tol * 10 * scale
+            continue
         np.testing.assert_allclose(a, b, atol=tol * max(np.abs(b).max(), 1e-3) * 10)
 
 
