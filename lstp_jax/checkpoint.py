@@ -373,20 +373,22 @@ def tail(run: str | Path, last: int, skip: int = 0) -> list[Path]:
     return steps[len(steps) - skip - last:len(steps) - skip]
 
 
-def average(run: str | Path, dest: str | Path, last: int, skip: int = 0) -> Path:
-    """Write the uniform average of the policy parameters of ``tail(run, last, skip)`` (a weight
-    average of a training tail, "SWA") as ``dest``'s checkpoint of the newest of them, with that
-    checkpoint's metadata plus ``averaged_from`` (each one's update and parameter digest). No runner
-    state: an average is for evaluation and shipping, not for resuming."""
-    cks = tail(run, last, skip)
-    loaded = [load(c) for c in cks]
+def average(checkpoints: list[Path], dest: str | Path) -> Path:
+    """Write the uniform average of the policy parameters of ``checkpoints`` (one run's, oldest first,
+    e.g. ``tail(run, last)``: a weight average of a training tail, "SWA") as ``dest``'s checkpoint of
+    the newest of them, with that checkpoint's metadata plus ``averaged_from`` (each one's update and
+    parameter digest). No runner state: an average is for evaluation and shipping, not for resuming."""
+    if not checkpoints:
+        raise CheckpointError("no checkpoints to average")
+    loaded = [load(c) for c in checkpoints]
     if len({jax.tree.structure(p.params) for p in loaded}) != 1 or len({p.policy for p in loaded}) != 1:
-        raise CheckpointError(f"the checkpoints of {run} do not share one network; cannot average them")
+        raise CheckpointError(f"the checkpoints {[str(c) for c in checkpoints]} do not share one network; "
+                              f"cannot average them")
     avg = jax.tree.map(lambda *xs: np.mean(np.stack([np.asarray(x, np.float64) for x in xs]), 0)
                        .astype(np.asarray(xs[0]).dtype), *[p.params for p in loaded])
     meta = dict(loaded[-1].meta)
     meta.pop("params_sha256", None)
     meta.pop("runner_sha256", None)
     meta["averaged_from"] = [{"checkpoint": str(c), "update": int(p.meta.get("update", -1)),
-                              "params_sha256": p.meta.get("params_sha256")} for c, p in zip(cks, loaded)]
-    return save(dest, int(loaded[-1].meta.get("update", len(cks))), avg, None, meta, keep=0)
+                              "params_sha256": p.meta.get("params_sha256")} for c, p in zip(checkpoints, loaded)]
+    return save(dest, int(loaded[-1].meta.get("update", len(checkpoints))), avg, None, meta, keep=0)

@@ -519,11 +519,11 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
     if saved is not None:
         print(f"saved {saved}", flush=True)
         if cfg.average_last and agent_steps >= cfg.total_steps:
-            k = min(cfg.average_last, len(ckpt_mod.complete_checkpoints(run)))
+            cks = ckpt_mod.complete_checkpoints(run)[-cfg.average_last:]
             if (run / "average").exists():
                 shutil.rmtree(run / "average")
-            avg = ckpt_mod.average(run, run / "average", k)
-            print(f"saved {avg} (the weight average of the last {k} checkpoints)", flush=True)
+            avg = ckpt_mod.average(cks, run / "average")
+            print(f"saved {avg} (the weight average of the last {len(cks)} checkpoints)", flush=True)
     return run
 
 

@@ -40,9 +40,9 @@ def average(run: str | Path, dest: str | Path, last: int = 5, skip: int = 0) -> 
     ``run``, ending ``skip`` before the newest) with its errors as this command line's."""
     if last < 1:
         raise SystemExit(f"error: --last {last} is invalid; allowed: >= 1")
-    tail_checkpoints(run, last, skip)
+    cks = tail_checkpoints(run, last, skip)
     try:
-        return checkpoint.average(run, dest, last, skip)
+        return checkpoint.average(cks, dest)
     except checkpoint.CheckpointError as e:
         raise SystemExit(f"error: {e}")
 
