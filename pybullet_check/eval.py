@@ -154,9 +154,25 @@ def episode_scenes(cfg: Config, seed: int, episodes: int, scenario: str | None) 
     return [jax.tree.map(lambda x: x[i], scenes) for i in range(episodes)]
 
 
+@dataclasses.dataclass(frozen=True)
+class BlindActor:
+    """An actor that never reads its LiDAR frames (NH-ORCA acts on the true positions and
+    velocities): ``run_bullet_episode`` skips PyBullet's scans for it, about 80 % of a control
+    step's cost (docs/fidelity.md, Speed), and passes frames of max range instead. The scans'
+    noise is the episode's only use of its random stream, so the outcomes are the same as with
+    the scans (``tests/test_pybullet.py``)."""
+
+    act: Callable
+    reads_scan: bool = False
+
+    def __call__(self, *args):
+        return self.act(*args)
+
+
 def make_bullet_actor(policy: PolicySpec, cfg: Config) -> Callable:
     """``act(frames (A,F,B), vel (A,2), pos, yaw, vxy, goal, active, obstacles) -> cmd (A, 2)``
-    physical (v, w), jitted; the goal features are ``lstp_jax.sensor.goal_features`` of (pos, yaw)."""
+    physical (v, w), jitted; the goal features are ``lstp_jax.sensor.goal_features`` of (pos, yaw).
+    NH-ORCA's is a ``BlindActor`` (no scans needed)."""
     rb, gclip = cfg.robot, cfg.lidar.goal_clip
     if policy.kind == "orca":
         from lstp_jax.orca import OrcaConfig, orca_command
@@ -166,7 +182,7 @@ def make_bullet_actor(policy: PolicySpec, cfg: Config) -> Callable:
         def act_orca(frames, vel, pos, yaw, vxy, goal, active, obstacles):
             return orca_command(pos, yaw, vxy, goal, active, obstacles, rb.radius, rb.v_max, rb.w_max, ocfg)
 
-        return act_orca
+        return BlindActor(act_orca)
     net = policy.net
     params = jax.device_put(policy.params)
 
@@ -285,7 +301,15 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
         goal32 = goal.astype(np.float32)
         f32 = lambda x: np.asarray(x, np.float32)
         pos, yaw = world.poses()
-        z = world.scan(rng if lid.noise_std > 0 or lid.dropout > 0 else None, pos, yaw)
+        noisy = lid.noise_std > 0 or lid.dropout > 0
+        reads_scan = getattr(actor, "reads_scan", True)
+
+        def scan(pos, yaw):
+            if not reads_scan:  # a BlindActor: frames of max range, no rays cast
+                return np.full((a, lid.beam_count), lid.max_range, np.float64)
+            return world.scan(rng if noisy else None, pos, yaw)
+
+        z = scan(pos, yaw)
         frames = np.repeat(z[:, None], lid.frames, axis=1)
         vel = np.zeros((a, 2))
         vxy = np.zeros((a, 2))
@@ -295,7 +319,6 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
         steps = np.zeros(a, np.int32)
         hits = _no_bullet_hits(a)
         path = [pos.copy()] if record else None
-        noisy = lid.noise_std > 0 or lid.dropout > 0
         z_prev = z
         for t in range(t_max):
             cmd = np.asarray(actor(f32(frames), f32(vel), f32(pos), f32(yaw), f32(vxy), goal32, active, obstacles),
@@ -319,7 +342,7 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
             steps = steps + active.astype(np.int32)
             collided |= hit
             arrived |= arr
-            z = world.scan(rng if noisy else None, pos, yaw)
+            z = scan(pos, yaw)
             z_push = z if scan_delay == 0 else z_prev
             z_prev = z
             frames = np.where(active[:, None, None], np.concatenate([frames[:, 1:], z_push[:, None]], 1), frames)

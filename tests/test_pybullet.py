@@ -290,6 +290,31 @@ def test_hit_obstacle_reports_its_slot(criterion):
         assert all(v in ("clearance", "both") for v in h["via"]) and (h["gap"] < cfg.reward.collision_distance).all()
 
 
+def test_orca_skips_the_scans_with_the_same_outcomes(monkeypatch):
+    """NH-ORCA does not read the LiDAR, so its PyBullet episode casts no rays (``BlindActor``) and
+    ends exactly as the same actor does with every scan taken and its noise drawn: the same
+    per-robot outcomes, steps, hits and path, on a ten-robot scene with obstacles and noise on."""
+    from pybullet_check.eval import BlindActor, load_policy, make_bullet_actor, run_bullet_episode
+    from lstp_jax.protocols import eval_config
+    cfg = eval_config("table2", max_steps=240)  # 4 s at 60 Hz: ten robots among obstacles, LiDAR noise on
+    assert cfg.lidar.noise_std > 0
+    scene = sample_scene(jax.random.PRNGKey(5), cfg)
+    actor = make_bullet_actor(load_policy("orca"), cfg)
+    assert isinstance(actor, BlindActor) and not actor.reads_scan
+    scans = []
+    real_scan = BulletWorld.scan
+    monkeypatch.setattr(BulletWorld, "scan", lambda self, *a, **k: scans.append(1) or real_scan(self, *a, **k))
+    blind = run_bullet_episode(scene, cfg, actor, np.random.default_rng(7), record=True)
+    assert scans == []
+    seeing = run_bullet_episode(scene, cfg, lambda *a: actor(*a), np.random.default_rng(7), record=True)
+    assert len(scans) > 1  # the plain callable is taken to read its frames: every step scanned
+    for k in ("arrived", "collided", "steps", "path"):
+        np.testing.assert_array_equal(blind[k], seeing[k])
+    for k in blind["hit"]:
+        np.testing.assert_array_equal(blind["hit"][k], seeing["hit"][k])
+    assert np.ptp(blind["path"][:, :, 0]) > 0.5  # the robots moved
+
+
 def test_calibrated_config():
     from pybullet_check.calibrate import CALIBRATION_FILE, calibrated_config, load_calibration
     if not CALIBRATION_FILE.is_file():
