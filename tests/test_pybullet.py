@@ -315,6 +315,19 @@ def test_orca_skips_the_scans_with_the_same_outcomes(monkeypatch):
     assert np.ptp(blind["path"][:, :, 0]) > 0.5  # the robots moved
 
 
+def test_pybullet_blind_benchmark_runs(tmp_path, capsys):
+    """``benchmarks/pybullet_blind.py`` at a tiny size: its table, and a JSON whose two actors gave
+    the same results; a bad count is refused with exit code 2."""
+    import importlib
+    bench = importlib.import_module("benchmarks.pybullet_blind")
+    out = tmp_path / "blind.json"
+    assert bench.main(["--episodes", "1", "--max-steps", "30", "--repeats", "1", "--json", str(out)]) == 0
+    assert "| BlindActor (no scans) |" in capsys.readouterr().out
+    d = json.loads(out.read_text())
+    assert d["same_results"] is True and d["control_steps"] == 30 and d["speedup"] > 0
+    assert bench.main(["--repeats", "0"]) == 2
+
+
 def test_calibrated_config():
     from pybullet_check.calibrate import CALIBRATION_FILE, calibrated_config, load_calibration
     if not CALIBRATION_FILE.is_file():
