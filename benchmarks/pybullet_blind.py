@@ -19,11 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import machine_info  # noqa: E402
+from benchmarks.pybullet_workers import refusal, same_results  # noqa: E402
 from lstp_jax.cli import parse, write_json  # noqa: E402
 from lstp_jax.protocols import eval_config  # noqa: E402
 from pybullet_check import eval as pe  # noqa: E402
@@ -44,19 +43,11 @@ class PybulletBlindConfig:
     """write the timings here"""
 
 
-def same_episode(a: dict, b: dict) -> bool:
-    """Whether two ``run_bullet_episode`` results agree on every per-robot array and the path."""
-    arrays = [(a[k], b[k]) for k in ("arrived", "collided", "steps", "path")] + [(a["hit"][k], b["hit"][k]) for k in a["hit"]]
-    return all(np.array_equal(x, y) for x, y in arrays)
-
-
 def main(argv: list[str] | None = None) -> int:
     a = parse(PybulletBlindConfig, argv, prog="python benchmarks/pybullet_blind.py", description=__doc__)
-    if a.episodes < 1 or a.repeats < 1:
-        print("error: --episodes and --repeats must be >= 1", file=sys.stderr)
-        return 2
-    if pe._PYBULLET_ERROR is not None:
-        print(f"error: {pe._PYBULLET_ERROR}", file=sys.stderr)
+    why = refusal(episodes=a.episodes, repeats=a.repeats)
+    if why is not None:
+        print(f"error: {why}", file=sys.stderr)
         return 2
     cfg = eval_config(a.protocol, max_steps=a.max_steps)
     scenes = pe.episode_scenes(cfg, a.seed, a.episodes, None)
@@ -76,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
             t, results[name], steps = run(actor)
             times[name].append(t)
     names = list(variants)
-    same = all(same_episode(x, y) for x, y in zip(results[names[0]], results[names[1]]))
+    same = all(same_results(x, y, keys=("arrived", "collided", "steps", "path"))
+               for x, y in zip(results[names[0]], results[names[1]]))
     med = {k: statistics.median(v) for k, v in times.items()}
     print(f"NH-ORCA in PyBullet, {a.protocol}, {a.episodes} episodes ({steps} control steps), median of {a.repeats}\n")
     print("| actor | wall s | control steps / s | x plain |")

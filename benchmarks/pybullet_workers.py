@@ -42,19 +42,26 @@ class PybulletWorkersConfig:
     """write the timings here"""
 
 
-def same_results(a: dict, b: dict) -> bool:
-    """Whether two ``bullet_results`` agree on every per-trial array."""
-    arrays = [(a[k], b[k]) for k in ("arrived", "collided", "steps")] + [(a["hit"][k], b["hit"][k]) for k in a["hit"]]
+def same_results(a: dict, b: dict, keys: tuple[str, ...] = ("arrived", "collided", "steps")) -> bool:
+    """Whether two ``bullet_results`` (or ``run_bullet_episode`` results) agree on every array of
+    ``keys`` and of their ``hit`` records."""
+    arrays = [(a[k], b[k]) for k in keys] + [(a["hit"][k], b["hit"][k]) for k in a["hit"]]
     return all(np.array_equal(x, y) for x, y in arrays)
+
+
+def refusal(**counts: int) -> str | None:
+    """Why a PyBullet benchmark cannot run (a count below 1, no PyBullet installed), or None."""
+    low = [f"--{k}" for k, v in counts.items() if v < 1]
+    if low:
+        return f"{' and '.join(low)} must be >= 1"
+    return pe._PYBULLET_ERROR
 
 
 def main(argv: list[str] | None = None) -> int:
     a = parse(PybulletWorkersConfig, argv, prog="python benchmarks/pybullet_workers.py", description=__doc__)
-    if a.episodes < 1 or a.workers < 1:
-        print("error: --episodes and --workers must be >= 1", file=sys.stderr)
-        return 2
-    if pe._PYBULLET_ERROR is not None:
-        print(f"error: {pe._PYBULLET_ERROR}", file=sys.stderr)
+    why = refusal(episodes=a.episodes, workers=a.workers)
+    if why is not None:
+        print(f"error: {why}", file=sys.stderr)
         return 2
     try:
         policy = pe.load_policy(a.checkpoint)
