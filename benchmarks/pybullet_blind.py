@@ -22,7 +22,7 @@ from typing import Optional
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.common import machine_info  # noqa: E402
-from benchmarks.pybullet_workers import refusal, same_results  # noqa: E402
+from benchmarks.pybullet_workers import refuse, same_results  # noqa: E402
 from lstp_jax.cli import parse, write_json  # noqa: E402
 from lstp_jax.protocols import eval_config  # noqa: E402
 from pybullet_check import eval as pe  # noqa: E402
@@ -45,9 +45,7 @@ class PybulletBlindConfig:
 
 def main(argv: list[str] | None = None) -> int:
     a = parse(PybulletBlindConfig, argv, prog="python benchmarks/pybullet_blind.py", description=__doc__)
-    why = refusal(episodes=a.episodes, repeats=a.repeats)
-    if why is not None:
-        print(f"error: {why}", file=sys.stderr)
+    if refuse(episodes=a.episodes, repeats=a.repeats):
         return 2
     cfg = eval_config(a.protocol, max_steps=a.max_steps)
     scenes = pe.episode_scenes(cfg, a.seed, a.episodes, None)

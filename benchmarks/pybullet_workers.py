@@ -49,19 +49,19 @@ def same_results(a: dict, b: dict, keys: tuple[str, ...] = ("arrived", "collided
     return all(np.array_equal(x, y) for x, y in arrays)
 
 
-def refusal(**counts: int) -> str | None:
-    """Why a PyBullet benchmark cannot run (a count below 1, no PyBullet installed), or None."""
+def refuse(**counts: int) -> bool:
+    """Whether a PyBullet benchmark cannot run (a count below 1, no PyBullet installed); if so,
+    says why on stderr."""
     low = [f"--{k}" for k, v in counts.items() if v < 1]
-    if low:
-        return f"{' and '.join(low)} must be >= 1"
-    return pe._PYBULLET_ERROR
+    why = f"{' and '.join(low)} must be >= 1" if low else pe._PYBULLET_ERROR
+    if why is not None:
+        print(f"error: {why}", file=sys.stderr)
+    return why is not None
 
 
 def main(argv: list[str] | None = None) -> int:
     a = parse(PybulletWorkersConfig, argv, prog="python benchmarks/pybullet_workers.py", description=__doc__)
-    why = refusal(episodes=a.episodes, workers=a.workers)
-    if why is not None:
-        print(f"error: {why}", file=sys.stderr)
+    if refuse(episodes=a.episodes, workers=a.workers):
         return 2
     try:
         policy = pe.load_policy(a.checkpoint)
