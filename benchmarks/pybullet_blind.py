@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.json:
         write_json(a.json, {"protocol": a.protocol, "episodes": a.episodes, "max_steps": a.max_steps, "seed": a.seed,
                             "control_steps": steps, "wall_s": times, "median_s": med, "same_results": same,
-                            "speedup": med[names[1]] / med[names[0]], "machine": machine_info()})
+                            "speedup": med[names[1]] / med[names[0]], "machine": m})
     return 0 if same else 1
 
 

@@ -58,7 +58,7 @@ import sys
 import time
 from functools import partial
 from pathlib import Path
-from typing import Annotated, Callable, Literal, Optional, Sequence
+from typing import Annotated, Callable, ClassVar, Literal, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -163,7 +163,7 @@ class BlindActor:
     the scans (``tests/test_pybullet.py``)."""
 
     act: Callable
-    reads_scan: bool = False
+    reads_scan: ClassVar[bool] = False
 
     def __call__(self, *args):
         return self.act(*args)
@@ -302,12 +302,10 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
         f32 = lambda x: np.asarray(x, np.float32)
         pos, yaw = world.poses()
         noisy = lid.noise_std > 0 or lid.dropout > 0
-        reads_scan = getattr(actor, "reads_scan", True)
+        blank = None if getattr(actor, "reads_scan", True) else np.full((a, lid.beam_count), lid.max_range, np.float64)
 
-        def scan(pos, yaw):
-            if not reads_scan:  # a BlindActor: frames of max range, no rays cast
-                return np.full((a, lid.beam_count), lid.max_range, np.float64)
-            return world.scan(rng if noisy else None, pos, yaw)
+        def scan(pos, yaw):  # a BlindActor gets frames of max range, no rays cast
+            return world.scan(rng if noisy else None, pos, yaw) if blank is None else blank
 
         z = scan(pos, yaw)
         frames = np.repeat(z[:, None], lid.frames, axis=1)

@@ -38,8 +38,6 @@ def tail_checkpoints(run: str | Path, last: int, skip: int = 0) -> list[Path]:
 def average(run: str | Path, dest: str | Path, last: int = 5, skip: int = 0) -> Path:
     """``checkpoint.average`` (the uniform weight average of ``last`` consecutive checkpoints of
     ``run``, ending ``skip`` before the newest) with its errors as this command line's."""
-    if last < 1:
-        raise SystemExit(f"error: --last {last} is invalid; allowed: >= 1")
     cks = tail_checkpoints(run, last, skip)
     try:
         return checkpoint.average(cks, dest)
