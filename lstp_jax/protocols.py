@@ -90,7 +90,9 @@ def get_protocol(protocol: str | Protocol) -> Protocol:
 
 def eval_config(protocol: str | Protocol, base: Config | None = None, max_steps: int | None = None) -> Config:
     """The evaluation config: ``base``'s settings (default: the protocol preset's) with the
-    protocol preset's world, T_max in ``base``'s control steps, evaluation mode.
+    protocol preset's world and collision criterion (a policy trained with a collision margin,
+    ``TrainConfig.collision_distance``, is measured at contact like every other), T_max in
+    ``base``'s control steps, evaluation mode.
 
     ``max_steps`` overrides T_max, counted in steps at the protocol's reference rate (60 Hz);
     the time limit in seconds is what is kept across control rates.
@@ -102,6 +104,7 @@ def eval_config(protocol: str | Protocol, base: Config | None = None, max_steps:
     steps = max(1, int(round(seconds / base.robot.dt)))
     cfg = dataclasses.replace(
         base, name=ref.name, world=ref.world,
+        reward=dataclasses.replace(base.reward, collision_distance=ref.reward.collision_distance),
         episode=dataclasses.replace(base.episode, max_steps=steps),
         replay=dataclasses.replace(base.replay, buffer_len=1))
     return cfg.eval_mode().validate()

@@ -54,7 +54,8 @@ from .ppo import PPOConfig, make_train, shard_runner
 
 REWARD_OVERRIDES = {"pass_coef": "passing norm", "proximity_coef": "proximity term",
                     "corridor_coef": "swept-corridor price", "r_collision": "collision price",
-                    "time_coef": "time price", "r_arrival": "arrival reward"}
+                    "time_coef": "time price", "r_arrival": "arrival reward",
+                    "collision_distance": "collision margin in training"}
 """``TrainConfig`` fields that, when set, override the same ``RewardConfig`` field of the calibration
 (with the words ``scripts/ship_checkpoint.py`` writes for each beside a shipped checkpoint)."""
 
@@ -113,6 +114,11 @@ class TrainConfig:
     r_arrival: Optional[float] = None
     """the arrival reward (``RewardConfig.r_arrival``, SPEC §5: 2); None: the reward calibration's (2
     in every calibration). Not scaled by --step-reward-hz: it is paid once per arrival"""
+    collision_distance: Optional[float] = None
+    """m, the clearance below which training counts a collision (``RewardConfig.collision_distance``,
+    SPEC §5: 0.01); None: the calibration's (0.01 in every calibration). A larger value is a margin
+    that training prices like contact; evaluation always uses its protocol's criterion
+    (``protocols.eval_config``), so the tables measure contact"""
     curriculum_signal: Literal["episodes", "trials"] = "episodes"
     """what the rolling success rate counts. episodes: arrivals / (arrivals + collisions), each
     local-replay restore counted as a failure; trials: whole agent-trials, a clean arrival (no
@@ -229,6 +235,8 @@ class TrainConfig:
         finite = lambda v, ok: v is None or (isinstance(v, (int, float)) and math.isfinite(v) and ok(v))  # noqa: E731
         for name in ("proximity_coef", "corridor_coef", "time_coef", "r_arrival"):
             need(finite(getattr(self, name), lambda v: v >= 0), name, getattr(self, name), "None or a finite number >= 0")
+        need(finite(self.collision_distance, lambda v: 0 < v < 1), "collision_distance", self.collision_distance,
+             "None or a finite number of metres in (0, 1)")
         need(finite(self.r_collision, lambda v: v <= 0),
              "r_collision", self.r_collision, "None or a finite number <= 0")
         need(self.reward_calibration in REWARD_CALIBRATIONS, "reward_calibration", self.reward_calibration,

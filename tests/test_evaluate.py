@@ -50,6 +50,17 @@ def test_eval_config_world_rate_and_time_limit():
     assert c.episode.max_steps == 120 * 40
 
 
+def test_eval_measures_contact_whatever_margin_training_used():
+    from lstp_jax.train import TrainConfig
+    trained = TrainConfig(collision_distance=0.05, r_collision=-7.0).env_config("single-30")
+    assert trained.reward.collision_distance == 0.05
+    c = eval_config("table1", trained)
+    assert c.reward.collision_distance == preset("single-30").reward.collision_distance == 0.01
+    assert c.reward.r_collision == -7.0  # the rest of the training reward is kept (reported, not scored)
+    with pytest.raises(ValueError, match="--collision-distance"):
+        TrainConfig(collision_distance=0.0).validate()
+
+
 def test_api_summary_and_determinism(run_dir, api_result):
     r = api_result
     assert r["trials"] == 3 and r["protocol"] == "table1" and r["policy"].startswith("LSTP-Net")
