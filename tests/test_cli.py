@@ -40,9 +40,10 @@ COMMANDS = {
     "python scripts/ablation.py": "scripts/ablation.py:AblationConfig",
     "python scripts/trap_anatomy.py": "scripts/trap_anatomy.py:TrapAnatomyConfig",
     "python scripts/screen_tail.py": "scripts/screen_tail.py:ScreenConfig",
+    "python scripts/frontier.py": "scripts/frontier.py:FrontierConfig",
 }
 CONFIGS = list(COMMANDS.values())
-POSITIONAL = {"checkpoint", "policies", "run", "runs", "dest", "folders"}  # fields given without a flag
+POSITIONAL = {"checkpoint", "policies", "run", "runs", "dest", "folders", "files"}  # fields given without a flag
 
 
 def _config(name):

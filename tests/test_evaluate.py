@@ -365,3 +365,30 @@ def test_plot_convention_reads_passing_tables(tmp_path, capsys):
     assert out.stat().st_size > 10_000 and "corr" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="not a file"):
         read_tables([tmp_path / "missing.txt"])
+
+
+def test_frontier_reads_evaluations_and_measures_the_trade(tmp_path, capsys):
+    """scripts/frontier.py: the rows of lstp_jax.evaluate JSON files for one protocol, CR + TR per
+    result, corr(CR, TR) (-1 for results on one iso-SR line), the figure and the JSON; files that are
+    missing, not JSON or hold no result of the protocol are one-line errors."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from frontier import main, read_results
+    for name, (sr, cr, tr) in {"a": (60.0, 30.0, 10.0), "b": (60.0, 20.0, 20.0), "c": (60.0, 5.0, 35.0)}.items():
+        res = [{"protocol": "table1", "policy": name, "policy_type": "lstp", "SR": sr, "CR": cr, "TR": tr, "trials": 100},
+               {"protocol": "table2", "policy": name, "policy_type": "lstp", "SR": 1.0, "CR": 1.0, "TR": 98.0, "trials": 10}]
+        (tmp_path / f"eval_{name}_table1.json").write_text(json.dumps({"results": res}))
+    files = sorted(str(f) for f in tmp_path.glob("eval_*.json"))
+    rows = read_results(files, "table1")
+    assert [r["label"] for r in rows] == ["a:a", "b:b", "c:c"] and [r["failures"] for r in rows] == [40.0] * 3
+    out = tmp_path / "f.png"
+    s = main([*files, "--out", str(out), "--json", str(tmp_path / "s.json")])
+    assert s["corr_CR_TR"] == pytest.approx(-1.0) and out.stat().st_size > 10_000
+    assert json.loads((tmp_path / "s.json").read_text())["rows"][2]["TR"] == 35.0
+    assert "CR + TR 40.0-40.0" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="not a file"):
+        read_results([tmp_path / "missing.json"], "table1")
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(SystemExit, match="not JSON"):
+        read_results([tmp_path / "bad.json"], "table1")
+    with pytest.raises(SystemExit, match="no table2-orig result"):
+        read_results(files, "table2-orig")
