@@ -108,7 +108,7 @@ def networks_at(rev: str):
 
 
 def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, updates: int, rate: float,
-          compute_dtype: str = "float32", devices: int = 1, networks=None, code: str = "HEAD") -> dict:
+          compute_dtype: str = "float32", devices: int = 1, networks=None, code: str = "now") -> dict:
     cfg = preset(preset_name)
     env = NavEnv(cfg)
     build = networks.make_network if networks is not None else make_network
@@ -183,7 +183,8 @@ def main(argv: list[str] | None = None) -> None:
     if a.quick:
         a = dataclasses.replace(a, rollout_len=64, updates=1)
     rate = matmul_rate()
-    codes = [("HEAD", None)] + ([(a.baseline, networks_at(a.baseline))] if a.baseline else [])
+    codes = [("now", None)] + (  # "now": the working tree, committed or not
+        [(a.baseline, networks_at(a.baseline))] if a.baseline else [])
     # baseline and current one after the other for each setting, so that both see the same load
     rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, rate, dt, d, mod, code)
             for p in a.policies for d in a.devices for dt in a.compute_dtypes for code, mod in codes[::-1]]
