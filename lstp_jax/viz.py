@@ -28,6 +28,17 @@ def _plt():
     return plt
 
 
+def save_figure(fig, out: str | Path, **savefig_kw) -> Path:
+    """Lay out ``fig``, write it to ``out`` (its folder created) and close it; returns the path."""
+    plt = _plt()
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, **savefig_kw)
+    plt.close(fig)
+    return out
+
+
 def footprint_outline(pos: Sequence[float], yaw: float, half: Sequence[float], radius: float,
                       n_arc: int = 24) -> np.ndarray:
     """Closed outline (K, 2) of a rectangle of half-extents ``half`` (local frame, rotated by

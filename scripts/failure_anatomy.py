@@ -32,8 +32,9 @@ DETOUR_BINS = ((1.0, 1.15), (1.15, 1.6), (1.6, float("inf")))
 """Detour-ratio bins [lo, hi) for the outcome table; infeasible trials get their own row."""
 
 
-def load_results(path: str | Path) -> list[dict]:
-    """The policy results of an evaluation JSON, each with its per-trial ``records``."""
+def load_results(path: str | Path, records: bool = True) -> list[dict]:
+    """The policy results of an evaluation JSON, each with its per-trial ``records`` (required
+    unless ``records`` is False)."""
     p = Path(path)
     if not p.is_file():
         raise SystemExit(f"error: {str(p)!r} is not a file (an evaluation JSON from lstp_jax.evaluate --json)")
@@ -42,7 +43,9 @@ def load_results(path: str | Path) -> list[dict]:
     except json.JSONDecodeError as e:
         raise SystemExit(f"error: {str(p)!r} is not valid JSON ({e})")
     results = d.get("results") if isinstance(d, dict) else None
-    if not results or any("records" not in r for r in results):
+    if not isinstance(results, list) or not results:
+        raise SystemExit(f"error: {str(p)!r} has no 'results' list (write it with lstp_jax.evaluate --json)")
+    if records and any("records" not in r for r in results):
         raise SystemExit(f"error: {str(p)!r} has no per-trial records (write it with lstp_jax.evaluate --json)")
     return results
 

@@ -24,7 +24,9 @@ import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from failure_anatomy import load_results  # noqa: E402  (this script's folder)
 from lstp_jax.cli import parse  # noqa: E402
+from lstp_jax.viz import save_figure  # noqa: E402
 
 
 def read_results(paths, protocol: str) -> list[dict]:
@@ -33,15 +35,7 @@ def read_results(paths, protocol: str) -> list[dict]:
     rows = []
     for p in paths:
         p = Path(p)
-        if not p.is_file():
-            raise SystemExit(f"error: {str(p)!r} is not a file (a JSON written by lstp_jax.evaluate --json)")
-        try:
-            data = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise SystemExit(f"error: {str(p)!r} is not JSON ({e})")
-        results = data.get("results") if isinstance(data, dict) else None
-        if not isinstance(results, list):
-            raise SystemExit(f"error: {str(p)!r} has no 'results' list (a JSON written by lstp_jax.evaluate --json)")
+        results = load_results(p, records=False)
         label = p.stem.removeprefix("eval_").removesuffix(f"_{protocol}")
         for r in results:
             if r.get("protocol") != protocol or r.get("policy_type") == "paper":
@@ -108,10 +102,7 @@ def main(argv: list[str] | None = None) -> dict:
                  f"corr(CR, TR) = {corr:.2f}", fontsize=9)
     ax.legend(fontsize=7, loc="upper right")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(a.out)
-    print(f"wrote {a.out}")
+    print(f"wrote {save_figure(fig, a.out)}")
     summary = {"protocol": a.protocol, "rows": rows, "corr_CR_TR": corr,
                "command": "python scripts/frontier.py " + " ".join(argv if argv is not None else sys.argv[1:])}
     if a.json:

@@ -21,6 +21,7 @@ import tyro
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lstp_jax.cli import parse  # noqa: E402
+from lstp_jax.viz import save_figure  # noqa: E402
 
 ROW = re.compile(r"^\| (\S+) \| ([\d.]+) \| (\d+) \| ([\d.]+) \| ([+-]?[\d.]+) \|(?: [^|]* \|)*$")  # + later columns
 
@@ -71,10 +72,7 @@ def main(argv: list[str] | None = None) -> float:
     ax.set_title(f"the ten-robot swap succeeds when a wide roundabout holds (r = {corr:.2f})", fontsize=9)
     ax.legend(fontsize=7, loc="lower right")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(a.out)
-    print(f"wrote {a.out}")
+    print(f"wrote {save_figure(fig, a.out)}")
     return corr
 
 

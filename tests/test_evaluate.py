@@ -388,7 +388,7 @@ def test_frontier_reads_evaluations_and_measures_the_trade(tmp_path, capsys):
     with pytest.raises(SystemExit, match="not a file"):
         read_results([tmp_path / "missing.json"], "table1")
     (tmp_path / "bad.json").write_text("{")
-    with pytest.raises(SystemExit, match="not JSON"):
+    with pytest.raises(SystemExit, match="not valid JSON"):
         read_results([tmp_path / "bad.json"], "table1")
     with pytest.raises(SystemExit, match="no table2-orig result"):
         read_results(files, "table2-orig")
