@@ -13,19 +13,18 @@ target region (SR >= 80 % and CR <= 10 %: CR + TR <= 20); a point's label is its
 """
 from __future__ import annotations
 
-import json
-import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Optional
 
+import numpy as np
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from failure_anatomy import load_results  # noqa: E402  (this script's folder)
-from lstp_jax.cli import parse  # noqa: E402
+from lstp_jax.cli import parse, write_json  # noqa: E402
 from lstp_jax.viz import save_figure  # noqa: E402
 
 
@@ -38,7 +37,7 @@ def read_results(paths, protocol: str) -> list[dict]:
         results = load_results(p, records=False)
         label = p.stem.removeprefix("eval_").removesuffix(f"_{protocol}")
         for r in results:
-            if r.get("protocol") != protocol or r.get("policy_type") == "paper":
+            if r.get("protocol") != protocol:
                 continue
             rows.append({"label": label if len(results) == 1 else f"{label}:{r.get('policy')}", "file": str(p),
                          "SR": float(r["SR"]), "CR": float(r["CR"]), "TR": float(r["TR"]),
@@ -49,13 +48,11 @@ def read_results(paths, protocol: str) -> list[dict]:
 
 
 def correlation(x, y) -> float:
-    n = len(x)
-    if n < 3:
+    """Pearson's r of two sequences; NaN with fewer than three points or a constant one."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if len(x) < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
         return float("nan")
-    mx, my = sum(x) / n, sum(y) / n
-    sxy = sum((a - mx) * (b - my) for a, b in zip(x, y))
-    sxx, syy = sum((a - mx) ** 2 for a in x), sum((b - my) ** 2 for b in y)
-    return sxy / math.sqrt(sxx * syy) if sxx > 0 and syy > 0 else float("nan")
+    return float(np.corrcoef(x, y)[0, 1])
 
 
 @dataclass(frozen=True)
@@ -106,8 +103,7 @@ def main(argv: list[str] | None = None) -> dict:
     summary = {"protocol": a.protocol, "rows": rows, "corr_CR_TR": corr,
                "command": "python scripts/frontier.py " + " ".join(argv if argv is not None else sys.argv[1:])}
     if a.json:
-        Path(a.json).write_text(json.dumps(summary, indent=1))
-        print(f"wrote {a.json}")
+        write_json(a.json, summary)
     return summary
 
 
