@@ -94,9 +94,10 @@ def export_policy(policy_name: str, params: Any, env_config: Any, out_dir: str |
         "policy": policy_name,
         "layers": layers,
         "lidar": {"beam_count": int(lid.beam_count), "fov": float(lid.fov), "max_range": float(lid.max_range),
-                  "frames": int(lid.frames),
+                  "frames": int(lid.frames), "frame_stride": int(lid.frame_stride),
                   "beam_angles": "beam i at -fov/2 + i*fov/(beam_count-1) from the heading, "
-                                 "counter-clockwise (beam 0 on the right); frames oldest first"},
+                                 "counter-clockwise (beam 0 on the right); frames oldest first, "
+                                 "frame_stride control steps apart"},
         "goal_clip": float(lid.goal_clip),
         "action": {"v_max": float(env_config.robot.v_max), "w_max": float(env_config.robot.w_max),
                    "mapping": "v = v_max*(tanh(a0)+1)/2, w = w_max*tanh(a1); a = Gaussian mean"},

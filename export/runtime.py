@@ -89,6 +89,10 @@ class Policy:
         self.policy = spec["policy"]
         lid = spec["lidar"]
         self.frames = int(lid["frames"])
+        self.frame_stride = int(lid.get("frame_stride", 1))  # control steps between stacked frames (older exports: 1)
+        if self.frames < 1 or self.frame_stride < 1:
+            raise ValueError(f"policy.json: lidar.frames = {self.frames} and lidar.frame_stride = "
+                             f"{self.frame_stride} must be integers >= 1")
         self.beams = int(lid["beam_count"])
         self.fov = float(lid["fov"])
         self.max_range = float(lid["max_range"])
@@ -467,7 +471,8 @@ def goal_features(pose: Sequence[float], goal: Sequence[float], goal_clip: float
 
 
 class Navigator:
-    """Keeps the frame stack and turns odometry + a goal into policy inputs.
+    """Keeps the frame stack (every ``frame_stride``-th of the last pushed frames) and turns odometry + a goal
+    into policy inputs.
 
     ``step(frame, pose, goal, vel)``: push ``frame`` (N,) metres onto the stack (the first frame
     after ``reset`` fills every slot), compute ``goal_features(pose, goal)`` and call
@@ -477,7 +482,8 @@ class Navigator:
 
     def __init__(self, policy: Policy):
         self.policy = policy
-        self._stack = np.zeros((policy.frames, policy.beams), np.float32)
+        # the scan history the stack is taken from: (frames - 1) * frame_stride + 1 frames, oldest first
+        self._history = np.zeros(((policy.frames - 1) * policy.frame_stride + 1, policy.beams), np.float32)
         self._empty = True
 
     def reset(self) -> None:
@@ -486,20 +492,21 @@ class Navigator:
 
     @property
     def stack(self) -> np.ndarray:
-        """The current (F, N) frame stack, oldest first (a copy)."""
-        return self._stack.copy()
+        """The current (F, N) frame stack, oldest first (a copy): every ``frame_stride``-th frame
+        of the history, counted back from the newest."""
+        return self._history[::self.policy.frame_stride].copy()
 
     def push(self, frame) -> np.ndarray:
         frame = np.asarray(frame, np.float32)
         if frame.shape != (self.policy.beams,):
             raise ValueError(f"a frame has {self.policy.beams} beams; got shape {frame.shape}")
         if self._empty:
-            self._stack[:] = frame
+            self._history[:] = frame
             self._empty = False
         else:
-            self._stack[:-1] = self._stack[1:]
-            self._stack[-1] = frame
-        return self._stack
+            self._history[:-1] = self._history[1:]
+            self._history[-1] = frame
+        return self.stack
 
     def goal_features(self, pose, goal) -> np.ndarray:
         return goal_features(pose, goal, self.policy.goal_clip)

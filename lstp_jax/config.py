@@ -42,6 +42,12 @@ class LidarConfig:
     noise_clip: float = 0.01  # m, noise clipped to +-noise_clip
     dropout: float = 0.0  # probability that a beam reads max range
     frames: int = 5  # frame stack, oldest first
+    frame_stride: int = 1  # control steps between the stacked frames (SPEC: 1, consecutive scans)
+
+    @property
+    def history(self) -> int:
+        """Scans the environment keeps to build one stack: (frames - 1) * frame_stride + 1."""
+        return (self.frames - 1) * self.frame_stride + 1
     goal_clip: float = 4.0  # m, goal distance feature clipped to (0, goal_clip]
     broad_phase_k: int = 0  # >0: ray-cast only the k nearest obstacles (0: all)
 
@@ -271,6 +277,8 @@ class Config:
         nonneg(li.noise_clip, "lidar.noise_clip")
         need(0.0 <= li.dropout < 1.0, "lidar.dropout", li.dropout, "[0, 1)")
         need(isinstance(li.frames, int) and li.frames >= 1, "lidar.frames", li.frames, "an integer >= 1")
+        need(isinstance(li.frame_stride, int) and li.frame_stride >= 1, "lidar.frame_stride", li.frame_stride,
+             "an integer >= 1 (1: consecutive scans)")
         pos(li.goal_clip, "lidar.goal_clip")
         need(isinstance(li.broad_phase_k, int) and li.broad_phase_k >= 0, "lidar.broad_phase_k", li.broad_phase_k,
              "an integer >= 0 (0 = cast against every obstacle)")

@@ -38,7 +38,7 @@ from flax import struct
 
 from . import dynamics, reward as reward_mod, rng, sensor
 from .batching import cond_any, lazy_where
-from .config import Config
+from .config import Config, LidarConfig
 from .geometry import clearance, disk_gap, footprint_sdf, nearest_point
 from .replay import ReplayBuffer, Snapshot, init_buffer, restore_target, write
 from .scenario import load_scenario, sample_scene
@@ -126,7 +126,8 @@ class EnvState:
     yaw: jax.Array  # (A,)
     wheels: jax.Array  # (A, 2) commanded rim speeds after the rate limit
     vel: jax.Array  # (A, 2) measured (v, w)
-    frames: jax.Array  # (A, F, B)
+    frames: jax.Array  # (A, H, B) scan history, oldest first, H = lidar.history (the stack is every
+    # lidar.frame_stride-th of them: ``sensor.stack_of``; H = F at the spec's stride 1)
     goal: jax.Array  # (A, 2) current goal
     dist: jax.Array  # (A,) distance to the goal
     t: jax.Array  # () steps since the scene was drawn
@@ -175,7 +176,7 @@ class Moved:
     restored: jax.Array  # (A,) bool: put back to a replay-buffer state
     respawned: jax.Array  # (A,) bool: needs a new start (and goal)
     new_goal: jax.Array  # (A,) bool: needs a new goal
-    back_frames: jax.Array  # (A, F, B) frames of the replay target (training), else the old frames
+    back_frames: jax.Array  # (A, H, B) scan history of the replay target (training), else the old frames
     arrived: jax.Array  # (A,) bool
     collided: jax.Array  # (A,) bool
     truncated: jax.Array  # (A,) bool
@@ -189,9 +190,9 @@ class Moved:
     hit: Hit
 
 
-def _observe(state: EnvState, lidar_goal_clip: float) -> Observation:
-    return Observation(scans=state.frames,
-                       goal=sensor.goal_features(state.pos, state.yaw, state.goal, lidar_goal_clip),
+def _observe(state: EnvState, lidar: LidarConfig) -> Observation:
+    return Observation(scans=sensor.stack_of(state.frames, lidar.frame_stride),
+                       goal=sensor.goal_features(state.pos, state.yaw, state.goal, lidar.goal_clip),
                        vel=state.vel)
 
 
@@ -227,7 +228,7 @@ class NavEnv:
         cfg = self.config
         a = scene.start_pos.shape[0]
         z = sensor.scan(key, scene.start_pos, scene.start_yaw, scene.obstacles, cfg.lidar, cfg.robot.radius)
-        frames = sensor.fill_frames(z, cfg.lidar.frames)
+        frames = sensor.fill_frames(z, cfg.lidar.history)
         zeros2 = jnp.zeros((a, 2), jnp.float32)
         snap = Snapshot(pos=scene.start_pos, yaw=scene.start_yaw, wheels=zeros2, vel=zeros2, frames=frames)
         state = EnvState(
@@ -236,7 +237,7 @@ class NavEnv:
             t=jnp.zeros((), jnp.int32), active=jnp.ones((a,), bool),
             collisions=jnp.zeros((a,), jnp.int32),
             buffer=init_buffer(snap, cfg.replay.buffer_len), ep_steps=jnp.zeros((a,), jnp.int32))
-        return state, _observe(state, cfg.lidar.goal_clip)
+        return state, _observe(state, cfg.lidar)
 
     def reset(self, key: jax.Array) -> tuple[EnvState, Observation]:
         k1, k2 = jax.random.split(key)
@@ -405,7 +406,7 @@ class NavEnv:
         # 5. sense at the final poses
         z = sensor.scan(mid.k_scan, pos, yaw, state.scene.obstacles, cfg.lidar, rb.radius)
         frames = sensor.push_frame(state.frames, z)
-        frames = jnp.where(respawned[:, None, None], sensor.fill_frames(z, cfg.lidar.frames), frames)
+        frames = jnp.where(respawned[:, None, None], sensor.fill_frames(z, cfg.lidar.history), frames)
         if train:  # (every agent stays active in training)
             frames = jnp.where(restored[:, None, None], mid.back_frames, frames)
         else:
@@ -440,7 +441,7 @@ class NavEnv:
         new_state = EnvState(scene=state.scene, pos=pos, yaw=yaw, wheels=mid.wheels, vel=mid.vel,
                              frames=frames, goal=goal, dist=dist_next, t=t, active=active_next,
                              collisions=mid.collisions, buffer=buffer, ep_steps=ep_steps)
-        obs = _observe(new_state, cfg.lidar.goal_clip)
+        obs = _observe(new_state, cfg.lidar)
         done = terminated | truncated
         info["final_obs"] = obs
         return new_state, obs, r, done, info

@@ -391,12 +391,13 @@ def summarize_run(r: dict, feasible: np.ndarray) -> dict:
             "infeasible": int((~f).sum()), "infeasible_arrived": int(r["arrived"][~f].sum())}
 
 
-def control_config(preset_name: str, control_hz: float = 15.0, max_steps: int = 625) -> Config:
+def control_config(preset_name: str, control_hz: float = 15.0, max_steps: int = 625, frame_stride: int = 1) -> Config:
     """The environment config of a single-robot stage as the ``lstp-nav`` training recipe sets it up
     (control rate, episode limit, reward calibration, replay length)."""
     from .train import RECIPES, TrainConfig
     import dataclasses
-    tc = dataclasses.replace(TrainConfig(), **{**RECIPES["lstp-nav"], "control_hz": control_hz, "max_steps": max_steps})
+    tc = dataclasses.replace(TrainConfig(), **{**RECIPES["lstp-nav"], "control_hz": control_hz, "max_steps": max_steps,
+                                                     "frame_stride": frame_stride})
     return tc.env_config(preset_name)
 
 

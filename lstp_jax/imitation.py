@@ -116,6 +116,8 @@ class ImitationConfig:
     """control rate (the lstp-nav recipe's)"""
     max_steps: int = 625
     """episode limit of the environment config written to the checkpoint (lstp-nav: 625)"""
+    frame_stride: int = 1
+    """control steps between the stacked LiDAR frames (``LidarConfig.frame_stride``; SPEC: 1)"""
     seed: int = 0
     keep_checkpoints: int = 3
     """checkpoints kept (0: all)"""
@@ -147,6 +149,8 @@ class ImitationConfig:
         need(math.isfinite(self.beta0) and 0 <= self.beta0 <= 1, "beta0", self.beta0, "[0, 1]")
         need(math.isfinite(self.beta_decay) and 0 <= self.beta_decay <= 1, "beta_decay", self.beta_decay, "[0, 1]")
         need(self.max_steps >= 1, "max_steps", self.max_steps, ">= 1")
+        need(isinstance(self.frame_stride, int) and self.frame_stride >= 1, "frame_stride", self.frame_stride,
+             "an integer >= 1 (1: consecutive scans)")
         need(1 <= self.rollout_steps <= self.max_steps, "rollout_steps", self.rollout_steps,
              f"[1, --max-steps {self.max_steps}]")
         need(self.updates >= 1, "updates", self.updates, ">= 1")
@@ -164,7 +168,7 @@ class ImitationConfig:
 
     def env_config(self, stage: str) -> Config:
         """The training environment config of ``stage`` (the lstp-nav recipe's, at this rate)."""
-        return control_config(stage, self.control_hz, self.max_steps)
+        return control_config(stage, self.control_hz, self.max_steps, self.frame_stride)
 
     def net_kwargs(self) -> dict:
         kw = network_kwargs(self.env_config(self.stages[-1]))

@@ -32,7 +32,7 @@ class Snapshot:
     yaw: jax.Array  # (A,)
     wheels: jax.Array  # (A, 2) commanded rim speeds
     vel: jax.Array  # (A, 2) measured (v, w)
-    frames: jax.Array  # (A, F, B)
+    frames: jax.Array  # (A, H, B) the scan history the frame stack is taken from (H = F at stride 1)
 
 
 @struct.dataclass

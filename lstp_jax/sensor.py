@@ -38,6 +38,12 @@ def fill_frames(z: jax.Array, frames: int) -> jax.Array:
     return jnp.repeat(z[:, None], frames, axis=1)
 
 
+def stack_of(history: jax.Array, stride: int) -> jax.Array:
+    """The frame stack (..., F, B) of a scan history (..., (F - 1) * stride + 1, B), oldest first:
+    every ``stride``-th scan counted back from the newest (the history itself when stride is 1)."""
+    return history if stride == 1 else history[..., ::stride, :]
+
+
 def wrap_angle(a: jax.Array) -> jax.Array:
     """Wrap to (-pi, pi]."""
     w = jnp.arctan2(jnp.sin(a), jnp.cos(a))

@@ -138,6 +138,10 @@ class TrainConfig:
     their weight per second of driving stays what it is at that rate (60: the spec's calibration;
     0: use the per-step values as they are, whatever the control rate)"""
     replay_len: int = 300
+    frame_stride: int = 1
+    """control steps between the 5 stacked LiDAR frames (``LidarConfig.frame_stride``; SPEC and the
+    paper: 1, consecutive scans, 0.27 s of history at 15 Hz; 5 spreads the stack over 1.33 s at 15 Hz,
+    a departure from the paper). The checkpoint's config carries it to evaluation, PyBullet and export"""
     """local-replay buffer N in steps (SPEC: 300 = 5 s at 60 Hz; 75 keeps those 5 s at 15 Hz)"""
     num_obstacles: int = -1
     """override the preset's obstacle count (-1: the preset's)"""
@@ -218,6 +222,8 @@ class TrainConfig:
         need(math.isfinite(self.step_reward_hz) and self.step_reward_hz >= 0, "step_reward_hz",
              self.step_reward_hz, "0 (off) or a rate > 0 Hz")
         need(self.max_steps >= 1, "max_steps", self.max_steps, ">= 1")
+        need(isinstance(self.frame_stride, int) and self.frame_stride >= 1, "frame_stride", self.frame_stride,
+             "an integer >= 1 (1: consecutive scans, the spec)")
         need(self.chunk_updates >= 1, "chunk_updates", self.chunk_updates, ">= 1")
         need(self.checkpoint_every >= 1, "checkpoint_every", self.checkpoint_every, ">= 1")
         need(self.keep_checkpoints >= 0, "keep_checkpoints", self.keep_checkpoints, ">= 0")
@@ -276,6 +282,7 @@ class TrainConfig:
                                episodes=max(self.dagger_episodes, len(self.dagger_stages())),
                                updates=self.dagger_updates, control_hz=self.control_hz,
                                max_steps=self.max_steps, rollout_steps=min(400, self.max_steps), seed=self.seed,
+                               frame_stride=self.frame_stride,
                                overwrite=True, no_progress=not self.progress)
 
     def env_config(self, stage: str) -> Config:
@@ -292,7 +299,8 @@ class TrainConfig:
         c = base.override(reward=reward,
                                    robot={"dt": 1.0 / self.control_hz},
                                    episode={"max_steps": self.max_steps}, world=world,
-                                   replay={"buffer_len": self.replay_len})
+                                   replay={"buffer_len": self.replay_len},
+                                   lidar={"frame_stride": self.frame_stride})
         return c if self.noise else c.without_noise()
 
     def envs_for(self, stage: str) -> int:

@@ -308,7 +308,7 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
             return world.scan(rng if noisy else None, pos, yaw) if blank is None else blank
 
         z = scan(pos, yaw)
-        frames = np.repeat(z[:, None], lid.frames, axis=1)
+        frames = np.repeat(z[:, None], lid.history, axis=1)  # the scan history; the stack is every stride-th
         vel = np.zeros((a, 2))
         vxy = np.zeros((a, 2))
         active = np.ones(a, bool)
@@ -319,8 +319,8 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
         path = [pos.copy()] if record else None
         z_prev = z
         for t in range(t_max):
-            cmd = np.asarray(actor(f32(frames), f32(vel), f32(pos), f32(yaw), f32(vxy), goal32, active, obstacles),
-                             np.float64)
+            stack = f32(frames[:, ::lid.frame_stride])
+            cmd = np.asarray(actor(stack, f32(vel), f32(pos), f32(yaw), f32(vxy), goal32, active, obstacles), np.float64)
             cmd = np.where(active[:, None], cmd, 0.0)
             world.step(cmd)
             pos, yaw = world.poses()

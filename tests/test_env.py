@@ -261,12 +261,14 @@ def test_batch_step_equals_vmapped_step_core_with_respawns():
     assert (most == 0).any() and (most == 1).any() and (most >= 2).any()
 
 
-def test_replay_ring_restores_exact_states_under_random_driving():
+@pytest.mark.parametrize("stride", [1, 3])
+def test_replay_ring_restores_exact_states_under_random_driving(stride):
     """Many restores (also of states just after other restores and re-spawns) with a short
-    buffer: each restored state equals the recorded state of step t - count, frames included."""
+    buffer: each restored state equals the recorded state of step t - count, frames included
+    (the whole scan history when the stacked frames are ``stride`` steps apart)."""
     n = 7
     cfg = preset("single-30").override(world={"num_agents": 3}, robot={"dt": 1 / 15},
-                                       replay={"buffer_len": n, "max_collisions": 5})
+                                       replay={"buffer_len": n, "max_collisions": 5}, lidar={"frame_stride": stride})
     env = NavEnv(cfg)
     state, _ = env.reset(jax.random.PRNGKey(4))
 
@@ -295,6 +297,38 @@ def test_replay_ring_restores_exact_states_under_random_driving():
             checked += 1
             after_fresh += bool(s > 0 and (restored[s - 1, i] or respawned[s - 1, i]))
     assert checked >= 10 and after_fresh >= 5, (checked, after_fresh)
+    assert frames.shape[2] == 4 * stride + 1
+
+
+def test_spaced_frame_stack_holds_the_scans_of_every_stride_th_step():
+    """With ``lidar.frame_stride = k`` the observation is the scans of steps t - 4k, ..., t - k, t
+    (oldest first; before step 4k the first scan stands in for the missing ones), built here from
+    each step's newest scan alone."""
+    k, steps = 4, 40
+    cfg = preset("single-5").eval_mode().override(robot={"dt": 1 / 15}, lidar={"frame_stride": k},
+                                                  episode={"max_steps": 200})
+    env = NavEnv(cfg)
+    state, obs0 = env.reset(jax.random.PRNGKey(2))
+    chex.assert_shape(obs0.scans, (1, 5, 130))
+
+    def body(st, key):
+        k1, k2 = jax.random.split(key)
+        cmd = jnp.stack([jnp.full((1,), 0.3), jax.random.uniform(k1, (1,), minval=-2, maxval=2)], -1)
+        nxt, obs, _, _, info = env.step_command(k2, st, cmd)
+        return nxt, (obs.scans, info["active"])
+
+    _, (scans, active) = jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.PRNGKey(3), steps)))(state)
+    scans, active = np.asarray(scans)[:, 0], np.asarray(active)[:, 0]
+    newest = np.concatenate([np.asarray(obs0.scans)[0, -1:], scans[:, -1]])  # newest[t]: the scan after step t
+    assert newest.std(0).max() > 0.05  # the robot moved: the scans differ from step to step
+    checked = 0
+    for t in range(1, steps + 1):
+        if not active[t - 1]:
+            break
+        want = newest[[max(0, t - j * k) for j in (4, 3, 2, 1, 0)]]
+        np.testing.assert_array_equal(scans[t - 1], want)
+        checked += 1
+    assert checked >= 4 * k + 2, checked
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])

@@ -380,6 +380,28 @@ def test_navigator_stack_and_step(exported):
         nav.push(np.ones(129))
 
 
+def test_navigator_spaced_stack(exported, tmp_path):
+    """An export of a policy trained with ``lidar.frame_stride = 3`` says so in policy.json, and its
+    Navigator stacks the frames pushed 12, 9, 6, 3 and 0 steps ago (the first one standing in for
+    those not yet pushed), as NavEnv builds the observation."""
+    cfg = CFG.override(lidar={"frame_stride": 3})
+    d = export_policy("lstp", exported["lstp"][0], cfg, tmp_path / "s3", {"step": 1})
+    spec = json.loads((d / "policy.json").read_text())
+    assert spec["lidar"]["frames"] == 5 and spec["lidar"]["frame_stride"] == 3
+    pol = Policy.load(d)
+    assert pol.frame_stride == 3 and Policy.load(exported["lstp"][1]).frame_stride == 1
+    nav = Navigator(pol)
+    frames = [np.full(130, 0.1 * (k + 1), np.float32) for k in range(20)]
+    for t, f in enumerate(frames):
+        nav.push(f)
+        want = np.stack([frames[max(0, t - j)] for j in (12, 9, 6, 3, 0)])
+        np.testing.assert_array_equal(nav.stack, want)
+    spec["lidar"]["frame_stride"] = 0
+    (d / "policy.json").write_text(json.dumps(spec))
+    with pytest.raises(ValueError, match="frame_stride = 0 must be"):
+        Policy.load(d)
+
+
 # ------------------------------------------------------------------------------------------
 # the CLI (with a stand-in for lstp_jax.checkpoint: its contract is load(path) -> LoadedPolicy)
 # ------------------------------------------------------------------------------------------
