@@ -61,6 +61,22 @@ def test_eval_measures_contact_whatever_margin_training_used():
         TrainConfig(collision_distance=0.0).validate()
 
 
+def test_frame_stride_reaches_the_clone_and_the_evaluation():
+    """``--frame-stride`` sets the training stages' LiDAR stack, the DAgger warm start's and, through
+    the checkpoint's config, the evaluation's (the protocol replaces the world, not the sensor)."""
+    from lstp_jax.train import TrainConfig
+    tc = TrainConfig(frame_stride=5)
+    trained = tc.env_config("single-30")
+    assert trained.lidar.frame_stride == 5 and trained.lidar.history == 21
+    assert tc.imitation_config("unused").env_config("single-30").lidar.frame_stride == 5
+    assert eval_config("table2-orig", trained).lidar.frame_stride == 5
+    assert preset("single-30").lidar.frame_stride == 1  # the spec's consecutive scans
+    with pytest.raises(ValueError, match="--frame-stride = 0"):
+        TrainConfig(frame_stride=0).validate()
+    with pytest.raises(ValueError, match="lidar.frame_stride"):
+        preset("single-30").override(lidar={"frame_stride": 0})
+
+
 def test_api_summary_and_determinism(run_dir, api_result):
     r = api_result
     assert r["trials"] == 3 and r["protocol"] == "table1" and r["policy"].startswith("LSTP-Net")

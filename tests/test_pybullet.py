@@ -541,3 +541,25 @@ def test_a_worker_exits_when_its_parent_is_killed(tmp_path, watch):
     finally:
         if alive():
             os.kill(child, signal.SIGKILL)
+
+
+def test_bullet_episode_spaced_frame_stack():
+    """With ``lidar.frame_stride = 3`` the PyBullet harness hands the actor the scans of steps
+    t - 12, t - 9, ..., t (the first scan standing in for the missing ones), as NavEnv does."""
+    from pybullet_check.eval import run_bullet_episode
+    cfg = preset("single-5").without_noise().eval_mode().override(lidar={"frame_stride": 3}, robot={"dt": 1 / 15})
+    scene = scene_from_dict({"arena": [8, 8], "obstacles": [{"shape": "cube", "x": 1.5, "y": 0.0, "yaw": 0.3}],
+                             "agents": [{"x": -1.0, "y": 0.0, "yaw": 0.0, "goal": [-1.0, 3.5]}]}, cfg)
+    got = []
+
+    def turning(frames, vel, pos, yaw, vxy, goal, active, obstacles):
+        got.append(np.array(frames))
+        return np.array([[0.0, 1.5]])  # turn in place: the cube sweeps through the field of view
+
+    run_bullet_episode(scene, cfg, turning, np.random.default_rng(0), max_steps=30)
+    got = np.stack(got)[:, 0]  # (T, 5, B)
+    assert got.shape[1:] == (5, cfg.lidar.beam_count)
+    newest = got[:, -1]
+    assert np.abs(np.diff(newest, axis=0)).max() > 0.1  # the scans change from step to step
+    for t in range(len(got)):
+        np.testing.assert_array_equal(got[t], newest[[max(0, t - j) for j in (12, 9, 6, 3, 0)]])
