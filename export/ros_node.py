@@ -134,8 +134,8 @@ class NavCore:
 
     Feed it with ``on_scan`` / ``on_odom`` / ``on_goal`` (each with the receipt time ``now`` in
     seconds, any monotonic clock) and call ``tick(now)`` once per control step: the newest
-    scan is pushed onto the (F, N) frame stack (oldest first; an empty stack is filled with the
-    first frame, as ``export.runtime.Navigator`` does) and the policy acts on
+    scan is pushed onto the (F, N) frame stack (oldest first, policy.json's ``frame_stride`` ticks
+    apart; an empty stack is filled with the first frame, as ``export.runtime.Navigator`` does) and the policy acts on
     ``goal_features(pose, goal)`` and the measured ``(v, w)`` of the odometry, unless a stop
     rule applies. ``tick(now, act=False)`` only evaluates the stop rules (the watchdog of the
     scan-triggered mode). ``log(level, message)`` receives "info" / "warn" / "error" events.
