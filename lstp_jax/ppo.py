@@ -99,6 +99,26 @@ class RunnerState:
     ep_return: jax.Array  # (E, A) running return of each agent-episode
 
 
+class Teacher(NamedTuple):
+    """Labelled states of a teacher (``lstp_jax.train``'s ``--teacher-coef``: the planner expert's
+    DAgger data on the current policy's rollouts), a fixed-size buffer: ``scans`` (M, F, B),
+    ``state`` (M, 4), ``label`` (M, 2) the expert's command in action space (pre-tanh), ``weight``
+    (M,) 1 for a filled slot, 0 for padding."""
+
+    scans: jax.Array
+    state: jax.Array
+    label: jax.Array
+    weight: jax.Array
+
+
+def teacher_loss(params, apply_fn, teacher: Teacher, idx: jax.Array) -> jax.Array:
+    """The behaviour-cloning term on the teacher's samples ``idx``: the weighted mean squared error
+    of the policy mean to the label (the loss of ``lstp_jax.imitation``'s fit, SPEC-free)."""
+    mean, _, _ = apply_fn(params, teacher.scans[idx], teacher.state[idx])
+    w = teacher.weight[idx]
+    return jnp.sum(w * jnp.sum((mean - teacher.label[idx]) ** 2, -1)) / jnp.maximum(jnp.sum(w), 1.0)
+
+
 class Transition(NamedTuple):
     scans: jax.Array
     state: jax.Array
@@ -203,12 +223,18 @@ class Trainer:
     rollout_fn: Callable  # the rollout part alone, jitted (for benchmarks)
 
 
-def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagger: bool = False) -> Trainer:
+def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagger: bool = False,
+               teacher_coef: float = 0.0, teacher_batch: int = 256) -> Trainer:
     """Build the pure functions of PPO for ``num_envs`` vectorised copies of ``env``.
 
     ``stagger``: ``init`` starts each environment's step counter at a random point of
     ``[0, max_steps)``, so that the scene re-draws at ``max_steps`` are spread over the updates
     instead of restarting the whole batch on the same step.
+
+    ``teacher_coef`` > 0: ``update_chunk(runner, n, teacher)`` adds ``teacher_coef`` times
+    ``teacher_loss`` on ``teacher_batch`` samples of the ``Teacher`` buffer (drawn uniformly, with
+    replacement, from keys of their own: the PPO minibatches are those of a run without it) to every
+    minibatch's loss; ``update_chunk(runner, n)`` without a teacher is PPO alone.
     """
     ppo = ppo.validate()
     tx = make_optimizer(ppo)
@@ -286,7 +312,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
         last_value = apply_fn(params, scans, st)[2]
         return env_state, obs, key, ep_ret, stats, traj, last_value
 
-    def update(runner: RunnerState, _):
+    def update(runner: RunnerState, teacher: Teacher | None):
         env_state, obs, key, ep_ret, stats, traj, last_value = rollout(runner)
         adv, ret = gae(traj.reward, traj.value, traj.done, last_value, ppo.gamma, ppo.gae_lambda)
         flat = jax.tree.map(lambda x: x.reshape((T * N,) + x.shape[2:]), traj)
@@ -297,11 +323,21 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
             params, opt_state = carry
             perm = jax.random.permutation(k, T * N).reshape(ppo.minibatches, mb)
 
-            def minibatch(carry, idx):
+            def minibatch(carry, xs):
                 params, opt_state = carry
+                idx, k_t = xs
                 batch = jax.tree.map(lambda x: x[idx], flat)
-                (loss, aux), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
-                    params, apply_fn, batch, adv_f[idx], ret_f[idx], ppo)
+
+                def loss_fn(p):
+                    loss, aux = ppo_loss(p, apply_fn, batch, adv_f[idx], ret_f[idx], ppo)
+                    if teacher is not None:
+                        t_idx = jax.random.randint(k_t, (teacher_batch,), 0, teacher.weight.shape[0])
+                        lt = teacher_loss(p, apply_fn, teacher, t_idx)
+                        loss = loss + teacher_coef * lt
+                        aux = dict(aux, **{"loss/teacher": lt})
+                    return loss, aux
+
+                (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
                 updates, opt_state = tx.update(grads, opt_state, params)
                 params = optax.apply_updates(params, updates)
                 aux = dict(aux, loss=loss, grad_norm=_global_norm(grads))
@@ -309,7 +345,8 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
                     opt_state = kl_adapt(opt_state, aux["approx_kl"], ppo)
                 return (params, opt_state), aux
 
-            return jax.lax.scan(minibatch, (params, opt_state), perm)
+            k_teach = jax.random.split(jax.random.fold_in(k, 1), ppo.minibatches)  # unused without a teacher
+            return jax.lax.scan(minibatch, (params, opt_state), (perm, k_teach))
 
         key, k_perm = jax.random.split(key)
         (params, opt_state), aux = jax.lax.scan(epoch, (runner.params, runner.opt_state),
@@ -334,12 +371,17 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
                              update=runner.update + 1, ep_return=ep_ret)
         return runner, metrics
 
-    def update_chunk(runner: RunnerState, num_updates: int):
-        return jax.lax.scan(update, runner, None, length=num_updates)
+    if teacher_coef < 0 or not math.isfinite(teacher_coef):
+        raise ValueError(f"teacher_coef = {teacher_coef!r} must be a finite number >= 0")
+
+    def update_chunk(runner: RunnerState, num_updates: int, teacher: Teacher | None = None):
+        if teacher is not None and teacher_coef == 0:
+            teacher = None  # a teacher with no weight is PPO alone
+        return jax.lax.scan(lambda r, _: update(r, teacher), runner, None, length=num_updates)
 
     return Trainer(env=env, net=net, ppo=ppo, num_envs=num_envs, init=init,
                    update_chunk=jax.jit(update_chunk, static_argnums=1, donate_argnums=0),
-                   update_fn=update,
+                   update_fn=lambda runner, teacher=None: update(runner, teacher),
                    rollout_fn=jax.jit(lambda r: rollout(r)[4]))
 
 

@@ -196,6 +196,24 @@ class TrainConfig:
     """scenes per DAgger iteration of the last multi-robot stage of --stages as well, every robot
     labelled by the expert that avoids the others (``lstp_jax.imitation --multi-stage`` with
     ``--expert.robots orca``: NH-ORCA on the planner's carrot, passing on the right); 0: off"""
+    teacher_coef: float = 0.0
+    """the planner expert as a teacher through PPO (not in the paper): the weight of a behaviour-cloning
+    term (squared error of the policy mean to the expert's label, ``ppo.teacher_loss``) added to every
+    PPO minibatch's loss, on DAgger data: every --teacher-every updates the current policy drives
+    --teacher-episodes fresh scenes of --teacher-stage (deterministic, evaluation mode) and the planner
+    expert (``lstp_jax.expert``) labels every state it visits; the newest --teacher-samples samples are
+    kept. In every stage, the multi-robot ones included (the single-robot skill is taught throughout).
+    0: off, PPO alone (the paper)"""
+    teacher_every: int = 10
+    """updates between two teacher collections (the first before update 1, and after a --resume)"""
+    teacher_episodes: int = 32
+    """scenes the current policy drives per teacher collection"""
+    teacher_samples: int = 50_000
+    """teacher samples kept (the newest)"""
+    teacher_batch: int = 256
+    """teacher samples per PPO minibatch"""
+    teacher_stage: str = "single-30"
+    """the single-robot world the teacher's scenes are drawn from"""
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(rollout_len=64))
     """PPO settings (SPEC §8 defaults except a shorter rollout for the embedded default)"""
     devices: int = 0
@@ -247,6 +265,15 @@ class TrainConfig:
              "r_collision", self.r_collision, "None or a finite number <= 0")
         need(self.reward_calibration in REWARD_CALIBRATIONS, "reward_calibration", self.reward_calibration,
              ", ".join(REWARD_CALIBRATIONS))
+        need(finite(self.teacher_coef, lambda v: v >= 0) and self.teacher_coef is not None, "teacher_coef",
+             self.teacher_coef, "a finite number >= 0 (0: off)")
+        for name in ("teacher_every", "teacher_episodes", "teacher_batch"):
+            need(isinstance(getattr(self, name), int) and getattr(self, name) >= 1, name, getattr(self, name),
+                 "an integer >= 1")
+        need(isinstance(self.teacher_samples, int) and self.teacher_samples >= self.teacher_batch, "teacher_samples",
+             self.teacher_samples, f"an integer >= --teacher-batch ({self.teacher_batch})")
+        need(self.teacher_stage in SINGLE_ROBOT_STAGES, "teacher_stage", self.teacher_stage,
+             ", ".join(SINGLE_ROBOT_STAGES) + " (the planner expert ignores other robots)")
         need(self.warm_start in ("none", "dagger"), "warm_start", self.warm_start, "none, dagger")
         if self.warm_start == "dagger":
             need(not self.init_params, "init_params", self.init_params,
@@ -335,7 +362,8 @@ RESUME_MAY_CHANGE = frozenset({
 
 METRIC_KEYS = ("update", "agent_steps", "stage", "SR", "CR", "TR", "episodes", "return", "reward_per_step",
                "arrival_steps", "rolling_SR", "trial_SR", "loss", "loss/policy", "loss/value", "entropy", "approx_kl",
-               "clip_frac", "explained_variance", "grad_norm", "lr", "value_mean", "steps_per_s", "wall_s")
+               "clip_frac", "explained_variance", "grad_norm", "lr", "value_mean", "steps_per_s", "wall_s",
+               "loss/teacher", "teacher_samples")
 
 
 class _Stage:
@@ -354,7 +382,8 @@ class _Stage:
         if ppo.anneal_lr:  # the anneal horizon: this run's budget in this stage's updates
             ppo = dataclasses.replace(ppo, total_updates_for_anneal=max(1, math.ceil(
                 cfg.total_steps / self.steps_per_update)))
-        self.trainer = make_train(self.env, self.net, ppo, self.num_envs, stagger=cfg.stagger_resets)
+        self.trainer = make_train(self.env, self.net, ppo, self.num_envs, stagger=cfg.stagger_resets,
+                                  teacher_coef=cfg.teacher_coef, teacher_batch=cfg.teacher_batch)
 
 
 def _devices(cfg: TrainConfig):
@@ -462,13 +491,31 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
                 "machine": f"{platform.node()} {platform.machine()} {os.cpu_count()} cpu, jax "
                            f"{jax.__version__} {jax.default_backend()} x{len(devices)}"}
 
+    teacher, teacher_at, teacher_arrays = None, None, None
+    if cfg.teacher_coef > 0:
+        from .teacher import TeacherBuffer
+        t_cfg = cfg.env_config(cfg.teacher_stage)
+        teacher = TeacherBuffer(t_cfg, stage.net, cfg.teacher_samples, cfg.teacher_episodes,
+                                rollout_steps=min(400, t_cfg.episode.max_steps))
+        key_teacher = jax.random.fold_in(key, 7_000_001)
+
     t_start = time.time()
     csv_path = run / "metrics.csv"
     saved = None
     try:
         while agent_steps < cfg.total_steps:
+            if teacher is not None and (teacher_at is None or update - teacher_at >= cfg.teacher_every):
+                got = teacher.refresh(jax.device_get(runner.params), jax.random.fold_in(key_teacher, update))
+                teacher_at, teacher_arrays = update, teacher.arrays()
+                msg = (f"teacher: {got['samples']} samples at update {update} (the policy's {cfg.teacher_episodes} "
+                       f"{cfg.teacher_stage} scenes: {got['arrived']:.2f} arrived, {got['collided']:.2f} collided), "
+                       f"{teacher.filled} kept")
+                (bar.write if bar is not None else print)(msg)
             t0 = time.time()
-            runner, metrics = stage.trainer.update_chunk(runner, cfg.chunk_updates)
+            if teacher_arrays is not None:
+                runner, metrics = stage.trainer.update_chunk(runner, cfg.chunk_updates, teacher_arrays)
+            else:
+                runner, metrics = stage.trainer.update_chunk(runner, cfg.chunk_updates)
             metrics = jax.device_get(metrics)
             dt = time.time() - t0
             n = cfg.chunk_updates
@@ -493,6 +540,8 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
                 rolling = sum(a for a, _ in win) / max(1.0, sum(e for _, e in win))
                 row = dict(m, update=update, agent_steps=agent_steps, stage=stage_idx, rolling_SR=rolling,
                            steps_per_s=stage.steps_per_update * n / dt, wall_s=wall0 + time.time() - t_start)
+                if teacher is not None:
+                    row["teacher_samples"] = teacher.filled
                 _append_csv(csv_path, row)
                 if tb is not None:
                     for k in METRIC_KEYS:
