@@ -111,12 +111,14 @@ class Teacher(NamedTuple):
     weight: jax.Array
 
 
-def teacher_loss(params, apply_fn, teacher: Teacher, idx: jax.Array) -> jax.Array:
+def teacher_loss(params, apply_fn, teacher: Teacher, idx: jax.Array, channels=(1.0, 1.0)) -> jax.Array:
     """The behaviour-cloning term on the teacher's samples ``idx``: the weighted mean squared error
-    of the policy mean to the label (the loss of ``lstp_jax.imitation``'s fit, SPEC-free)."""
+    of the policy mean to the label (the loss of ``lstp_jax.imitation``'s fit), summed over the
+    action channels (v, w) with the weights ``channels`` ((1, 0): the speed alone)."""
     mean, _, _ = apply_fn(params, teacher.scans[idx], teacher.state[idx])
     w = teacher.weight[idx]
-    return jnp.sum(w * jnp.sum((mean - teacher.label[idx]) ** 2, -1)) / jnp.maximum(jnp.sum(w), 1.0)
+    err = jnp.sum(jnp.asarray(channels, jnp.float32) * (mean - teacher.label[idx]) ** 2, -1)
+    return jnp.sum(w * err) / jnp.maximum(jnp.sum(w), 1.0)
 
 
 class Transition(NamedTuple):
@@ -224,7 +226,7 @@ class Trainer:
 
 
 def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagger: bool = False,
-               teacher_coef: float = 0.0, teacher_batch: int = 256) -> Trainer:
+               teacher_coef: float = 0.0, teacher_batch: int = 256, teacher_channels=(1.0, 1.0)) -> Trainer:
     """Build the pure functions of PPO for ``num_envs`` vectorised copies of ``env``.
 
     ``stagger``: ``init`` starts each environment's step counter at a random point of
@@ -234,7 +236,8 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
     ``teacher_coef`` > 0: ``update_chunk(runner, n, teacher)`` adds ``teacher_coef`` times
     ``teacher_loss`` on ``teacher_batch`` samples of the ``Teacher`` buffer (drawn uniformly, with
     replacement, from keys of their own: the PPO minibatches are those of a run without it) to every
-    minibatch's loss; ``update_chunk(runner, n)`` without a teacher is PPO alone.
+    minibatch's loss, its (v, w) channels weighted by ``teacher_channels``; ``update_chunk(runner, n)``
+    without a teacher is PPO alone.
     """
     ppo = ppo.validate()
     tx = make_optimizer(ppo)
@@ -332,7 +335,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
                     loss, aux = ppo_loss(p, apply_fn, batch, adv_f[idx], ret_f[idx], ppo)
                     if teacher is not None:
                         t_idx = jax.random.randint(k_t, (teacher_batch,), 0, teacher.weight.shape[0])
-                        lt = teacher_loss(p, apply_fn, teacher, t_idx)
+                        lt = teacher_loss(p, apply_fn, teacher, t_idx, teacher_channels)
                         loss = loss + teacher_coef * lt
                         aux = dict(aux, **{"loss/teacher": lt})
                     return loss, aux

@@ -212,6 +212,9 @@ class TrainConfig:
     """teacher samples kept (the newest)"""
     teacher_batch: int = 256
     """teacher samples per PPO minibatch"""
+    teacher_channels: Literal["both", "speed", "turn"] = "both"
+    """the action channels the teacher's term weighs: both (v and w), speed (v alone: the expert's
+    slowing near obstacles) or turn (w alone)"""
     teacher_stage: str = "single-30"
     """the single-robot world the teacher's scenes are drawn from"""
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(rollout_len=64))
@@ -272,6 +275,8 @@ class TrainConfig:
                  "an integer >= 1")
         need(isinstance(self.teacher_samples, int) and self.teacher_samples >= self.teacher_batch, "teacher_samples",
              self.teacher_samples, f"an integer >= --teacher-batch ({self.teacher_batch})")
+        need(self.teacher_channels in ("both", "speed", "turn"), "teacher_channels", self.teacher_channels,
+             "both, speed, turn")
         need(self.teacher_stage in SINGLE_ROBOT_STAGES, "teacher_stage", self.teacher_stage,
              ", ".join(SINGLE_ROBOT_STAGES) + " (the planner expert ignores other robots)")
         need(self.warm_start in ("none", "dagger"), "warm_start", self.warm_start, "none, dagger")
@@ -360,6 +365,9 @@ RESUME_MAY_CHANGE = frozenset({
     "average_last", "progress", "tensorboard", "devices", "compute_dtype", "curriculum_signal"})
 """The schedule fields a ``--resume`` may change; any other field that differs from the run's is refused."""
 
+TEACHER_CHANNELS = {"both": (1.0, 1.0), "speed": (1.0, 0.0), "turn": (0.0, 1.0)}
+"""``--teacher-channels``: the weights of the (v, w) channels in ``ppo.teacher_loss``."""
+
 METRIC_KEYS = ("update", "agent_steps", "stage", "SR", "CR", "TR", "episodes", "return", "reward_per_step",
                "arrival_steps", "rolling_SR", "trial_SR", "loss", "loss/policy", "loss/value", "entropy", "approx_kl",
                "clip_frac", "explained_variance", "grad_norm", "lr", "value_mean", "steps_per_s", "wall_s",
@@ -383,7 +391,8 @@ class _Stage:
             ppo = dataclasses.replace(ppo, total_updates_for_anneal=max(1, math.ceil(
                 cfg.total_steps / self.steps_per_update)))
         self.trainer = make_train(self.env, self.net, ppo, self.num_envs, stagger=cfg.stagger_resets,
-                                  teacher_coef=cfg.teacher_coef, teacher_batch=cfg.teacher_batch)
+                                  teacher_coef=cfg.teacher_coef, teacher_batch=cfg.teacher_batch,
+                                  teacher_channels=TEACHER_CHANNELS[cfg.teacher_channels])
 
 
 def _devices(cfg: TrainConfig):

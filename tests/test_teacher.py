@@ -65,6 +65,11 @@ def test_the_teacher_term_pulls_the_policy_to_its_labels(trainers):
     half = t._replace(weight=t.weight.at[32:].set(0.0), label=t.label.at[32:].set(100.0))
     np.testing.assert_allclose(float(teacher_loss(r0.params, net.apply, half, jnp.arange(64))),
                                float(teacher_loss(r0.params, net.apply, t, jnp.arange(32))), rtol=1e-6)
+    # the speed channel alone: the turn channel's error does not count
+    only_v = float(teacher_loss(r0.params, net.apply, t, jnp.arange(64), (1.0, 0.0)))
+    only_w = float(teacher_loss(r0.params, net.apply, t, jnp.arange(64), (0.0, 1.0)))
+    np.testing.assert_allclose(only_v + only_w, before, rtol=1e-5)
+    assert only_v > 0 and only_w > 0
     with pytest.raises(ValueError, match="teacher_coef"):
         make_train(NavEnv(CFG), net, PPO, num_envs=2, teacher_coef=-1.0)
 
@@ -97,3 +102,15 @@ def test_teacher_buffer_keeps_the_newest_labelled_states():
     assert newest.shape == (last, 2) and np.isfinite(newest).all()
     with pytest.raises(ValueError, match="one robot"):
         TeacherBuffer(preset("multi-10"), net, size=300, episodes=1, rollout_steps=10)
+
+
+def test_teacher_flags_are_validated():
+    from lstp_jax.train import TEACHER_CHANNELS, TrainConfig
+    assert TrainConfig().teacher_coef == 0.0  # off by default: PPO alone, as the paper trains
+    assert TEACHER_CHANNELS["speed"] == (1.0, 0.0) and TEACHER_CHANNELS["both"] == (1.0, 1.0)
+    for bad, match in ((dict(teacher_coef=-0.1), "--teacher-coef"), (dict(teacher_coef=float("nan")), "--teacher-coef"),
+                       (dict(teacher_every=0), "--teacher-every"), (dict(teacher_stage="multi-10"), "--teacher-stage"),
+                       (dict(teacher_channels="both-ways"), "--teacher-channels"),
+                       (dict(teacher_samples=10, teacher_batch=256), "--teacher-samples")):
+        with pytest.raises(ValueError, match=match):
+            TrainConfig(**bad).validate()
