@@ -370,8 +370,15 @@ TEACHER_CHANNELS = {"both": (1.0, 1.0), "speed": (1.0, 0.0), "turn": (0.0, 1.0)}
 
 METRIC_KEYS = ("update", "agent_steps", "stage", "SR", "CR", "TR", "episodes", "return", "reward_per_step",
                "arrival_steps", "rolling_SR", "trial_SR", "loss", "loss/policy", "loss/value", "entropy", "approx_kl",
-               "clip_frac", "explained_variance", "grad_norm", "lr", "value_mean", "steps_per_s", "wall_s",
-               "loss/teacher", "teacher_samples")
+               "clip_frac", "explained_variance", "grad_norm", "lr", "value_mean", "steps_per_s", "wall_s")
+TEACHER_KEYS = ("loss/teacher", "teacher_samples")
+"""The columns a run with ``--teacher-coef`` adds to ``METRIC_KEYS`` (absent otherwise, so that every
+column of a metrics CSV is a number)."""
+
+
+def metric_keys(cfg: "TrainConfig") -> tuple[str, ...]:
+    """The metrics CSV's columns for a run of ``cfg``."""
+    return METRIC_KEYS + (TEACHER_KEYS if cfg.teacher_coef > 0 else ())
 
 
 class _Stage:
@@ -457,7 +464,7 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
         update, agent_steps = meta["update"], meta["agent_steps"]
         stage_updates, wall0 = meta["stage_updates"], meta["wall_s"]
         history = [tuple(h) for h in meta["sr_history"]]
-        _truncate_csv(run / "metrics.csv", update)
+        _truncate_csv(run / "metrics.csv", update, metric_keys(cfg))
         print(f"resumed {run} at update {update} ({agent_steps} agent-steps, stage {stage.name})", flush=True)
     else:
         if warm is not None:
@@ -468,7 +475,7 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
             runner = runner.replace(params=with_log_std(runner.params, cfg.init_log_std))
         (run / "config.json").write_text(json.dumps(
             {"train": cfg.to_dict(), "env": stage.env_config.to_dict()}, indent=2, default=str))
-        _truncate_csv(run / "metrics.csv", 0)
+        _truncate_csv(run / "metrics.csv", 0, metric_keys(cfg))
     cmd = command or " ".join(shlex.quote(a) for a in ["python", "-m", "lstp_jax.train"] + sys.argv[1:])
     with open(run / "command.txt", "a") as f:
         f.write(cmd + "\n")
@@ -551,9 +558,9 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
                            steps_per_s=stage.steps_per_update * n / dt, wall_s=wall0 + time.time() - t_start)
                 if teacher is not None:
                     row["teacher_samples"] = teacher.filled
-                _append_csv(csv_path, row)
+                _append_csv(csv_path, row, metric_keys(cfg))
                 if tb is not None:
-                    for k in METRIC_KEYS:
+                    for k in metric_keys(cfg):
                         if k in row and k not in ("update", "agent_steps"):
                             tb.add_scalar(k, row[k], agent_steps)
                 if progress_fn is not None:
@@ -663,22 +670,22 @@ def metrics_rows(path: Path, update: int) -> list[dict]:
         return [r for r in csv.DictReader(f) if int(float(r["update"])) <= update]
 
 
-def write_metrics(path: Path, rows: list[dict]) -> None:
-    """Write ``rows`` as a metrics CSV (the ``METRIC_KEYS`` columns)."""
+def write_metrics(path: Path, rows: list[dict], keys: tuple[str, ...] = METRIC_KEYS) -> None:
+    """Write ``rows`` as a metrics CSV (the ``keys`` columns: ``METRIC_KEYS`` unless given)."""
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=METRIC_KEYS, extrasaction="ignore")
+        w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
 
 
-def _truncate_csv(path: Path, update: int) -> None:
+def _truncate_csv(path: Path, update: int, keys: tuple[str, ...] = METRIC_KEYS) -> None:
     """Keep the header and the rows up to ``update`` (resume) or start a new file."""
-    write_metrics(path, metrics_rows(path, update) if update > 0 and path.is_file() else [])
+    write_metrics(path, metrics_rows(path, update) if update > 0 and path.is_file() else [], keys)
 
 
-def _append_csv(path: Path, row: dict) -> None:
+def _append_csv(path: Path, row: dict, keys: tuple[str, ...] = METRIC_KEYS) -> None:
     with open(path, "a", newline="") as f:
-        csv.DictWriter(f, fieldnames=METRIC_KEYS, extrasaction="ignore").writerow(row)
+        csv.DictWriter(f, fieldnames=keys, extrasaction="ignore").writerow(row)
 
 
 DEMO = dict(control_hz=15.0, max_steps=625, total_steps=122_880)

@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from lstp_jax import checkpoint  # noqa: E402
 from lstp_jax.cli import parse  # noqa: E402
 from lstp_jax.ppo import PPOConfig  # noqa: E402
-from lstp_jax.train import REWARD_OVERRIDES, metrics_rows, write_metrics  # noqa: E402
+from lstp_jax.train import METRIC_KEYS, REWARD_OVERRIDES, TEACHER_KEYS, metrics_rows, write_metrics  # noqa: E402
 
 
 def ship(run: Path, dest: Path, update: int | None = None) -> Path:
@@ -129,7 +129,7 @@ def copy_metrics(src: Path, dst: Path, update: int) -> list[dict]:
     """Copy a run's metrics CSV up to (and including) ``update``: the rows that produced the
     shipped checkpoint, not those of a run that went on. Returns those rows."""
     rows = metrics_rows(src, update)
-    write_metrics(dst, rows)
+    write_metrics(dst, rows, METRIC_KEYS + tuple(k for k in TEACHER_KEYS if rows and k in rows[0]))
     return rows
 
 

@@ -105,7 +105,10 @@ def test_teacher_buffer_keeps_the_newest_labelled_states():
 
 
 def test_teacher_flags_are_validated():
-    from lstp_jax.train import TEACHER_CHANNELS, TrainConfig
+    from lstp_jax.train import METRIC_KEYS, TEACHER_CHANNELS, TEACHER_KEYS, TrainConfig, metric_keys
+    # the teacher's metrics columns only in a run that has a teacher (every column stays a number)
+    assert metric_keys(TrainConfig()) == METRIC_KEYS and not set(TEACHER_KEYS) & set(METRIC_KEYS)
+    assert metric_keys(TrainConfig(teacher_coef=0.1)) == METRIC_KEYS + TEACHER_KEYS
     assert TrainConfig().teacher_coef == 0.0  # off by default: PPO alone, as the paper trains
     assert TEACHER_CHANNELS["speed"] == (1.0, 0.0) and TEACHER_CHANNELS["both"] == (1.0, 1.0)
     for bad, match in ((dict(teacher_coef=-0.1), "--teacher-coef"), (dict(teacher_coef=float("nan")), "--teacher-coef"),
