@@ -43,13 +43,13 @@ class LidarConfig:
     dropout: float = 0.0  # probability that a beam reads max range
     frames: int = 5  # frame stack, oldest first
     frame_stride: int = 1  # control steps between the stacked frames (SPEC: 1, consecutive scans)
+    goal_clip: float = 4.0  # m, goal distance feature clipped to (0, goal_clip]
+    broad_phase_k: int = 0  # >0: ray-cast only the k nearest obstacles (0: all)
 
     @property
     def history(self) -> int:
         """Scans the environment keeps to build one stack: (frames - 1) * frame_stride + 1."""
         return (self.frames - 1) * self.frame_stride + 1
-    goal_clip: float = 4.0  # m, goal distance feature clipped to (0, goal_clip]
-    broad_phase_k: int = 0  # >0: ray-cast only the k nearest obstacles (0: all)
 
 
 @dataclass(frozen=True)

@@ -353,11 +353,18 @@ def run_expert(config: Config, scenes: Scene, fields: ExpertField, key: jax.Arra
     return {"arrived": np.asarray(arrived), "collided": np.asarray(collided), "steps": np.asarray(state.ep_steps)}
 
 
+_DRAWS: dict = {}
+"""``sample_scenes``' compiled batch draw per config (a new ``jax.jit`` on every call would trace it
+again: ``lstp_jax.teacher`` calls it every few PPO updates)."""
+
+
 def sample_scenes(config: Config, key: jax.Array, n: int) -> Scene:
     """``n`` random scenes of ``config`` whose placement succeeded (``scene.ok``), drawn in one batch
     (and re-drawn batches for the few that failed)."""
     from .scenario import sample_scene
-    draw = jax.jit(jax.vmap(lambda k: sample_scene(k, config)))
+    if config not in _DRAWS:
+        _DRAWS[config] = jax.jit(jax.vmap(lambda k: sample_scene(k, config)))
+    draw = _DRAWS[config]
     got, i = [], 0
     while sum(int(np.sum(np.asarray(s.ok))) for s in got) < n:
         s = jax.device_get(draw(jax.random.split(jax.random.fold_in(key, i), n)))

@@ -240,6 +240,8 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
     without a teacher is PPO alone.
     """
     ppo = ppo.validate()
+    if teacher_coef < 0 or not math.isfinite(teacher_coef):
+        raise ValueError(f"teacher_coef = {teacher_coef!r} must be a finite number >= 0")
     tx = make_optimizer(ppo)
     cfg_env = env.config
     A = env.num_agents
@@ -373,9 +375,6 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
         runner = RunnerState(params=params, opt_state=opt_state, env_state=env_state, obs=obs, key=key,
                              update=runner.update + 1, ep_return=ep_ret)
         return runner, metrics
-
-    if teacher_coef < 0 or not math.isfinite(teacher_coef):
-        raise ValueError(f"teacher_coef = {teacher_coef!r} must be a finite number >= 0")
 
     def update_chunk(runner: RunnerState, num_updates: int, teacher: Teacher | None = None):
         if teacher is not None and teacher_coef == 0:

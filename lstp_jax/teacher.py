@@ -20,9 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .config import Config
-from .expert import ExpertConfig, plan_fields
+from .expert import ExpertConfig, plan_fields, sample_scenes
 from .ppo import Teacher
-from .scenario import sample_scene
 
 
 class TeacherBuffer:
@@ -40,7 +39,6 @@ class TeacherBuffer:
         icfg = ImitationConfig(rollout_steps=int(rollout_steps), max_steps=int(env_config.episode.max_steps),
                                expert=expert)
         self._collect = make_collector(icfg, net, env_config)
-        self._draw = jax.jit(jax.vmap(lambda k: sample_scene(k, env_config)))
         lid = env_config.lidar
         self.size = int(size)
         self.scans = np.zeros((self.size, lid.frames, lid.beam_count), np.float32)
@@ -50,23 +48,11 @@ class TeacherBuffer:
         self.filled = 0  # valid samples
         self._next = 0  # ring position of the next write
 
-    def _scenes(self, key: jax.Array):
-        """``episodes`` scenes whose placement succeeded (as ``expert.sample_scenes``, compiled once)."""
-        got, i = [], 0
-        while sum(int(np.sum(s.ok)) for s in got) < self.episodes:
-            if i >= 20:
-                raise RuntimeError(f"{self.env_config.name}: scene placement keeps failing")
-            got.append(jax.device_get(self._draw(jax.random.split(jax.random.fold_in(key, i), self.episodes))))
-            i += 1
-        allv = jax.tree.map(lambda *x: np.concatenate(x), *got)
-        idx = np.flatnonzero(allv.ok)[: self.episodes]
-        return jax.tree.map(lambda x: jnp.asarray(x[idx]), allv)
-
     def refresh(self, params, key: jax.Array) -> dict:
         """One collection with ``params``: returns {"samples": added, "arrived": fraction of the
         scenes whose robot arrived, "collided": ... collided}."""
         k_scene, k_run = jax.random.split(key)
-        scenes = self._scenes(k_scene)
+        scenes = sample_scenes(self.env_config, k_scene, self.episodes)
         fields = plan_fields(scenes, self.env_config, self.expert)
         rec = self._collect(params, scenes, fields, 0.0, k_run)
         m = rec["active"]

@@ -138,11 +138,11 @@ class TrainConfig:
     their weight per second of driving stays what it is at that rate (60: the spec's calibration;
     0: use the per-step values as they are, whatever the control rate)"""
     replay_len: int = 300
+    """local-replay buffer N in steps (SPEC: 300 = 5 s at 60 Hz; 75 keeps those 5 s at 15 Hz)"""
     frame_stride: int = 1
     """control steps between the 5 stacked LiDAR frames (``LidarConfig.frame_stride``; SPEC and the
     paper: 1, consecutive scans, 0.27 s of history at 15 Hz; 5 spreads the stack over 1.33 s at 15 Hz,
     a departure from the paper). The checkpoint's config carries it to evaluation, PyBullet and export"""
-    """local-replay buffer N in steps (SPEC: 300 = 5 s at 60 Hz; 75 keeps those 5 s at 15 Hz)"""
     num_obstacles: int = -1
     """override the preset's obstacle count (-1: the preset's)"""
     seed: int = 0
@@ -275,8 +275,8 @@ class TrainConfig:
                  "an integer >= 1")
         need(isinstance(self.teacher_samples, int) and self.teacher_samples >= self.teacher_batch, "teacher_samples",
              self.teacher_samples, f"an integer >= --teacher-batch ({self.teacher_batch})")
-        need(self.teacher_channels in ("both", "speed", "turn"), "teacher_channels", self.teacher_channels,
-             "both, speed, turn")
+        need(self.teacher_channels in TEACHER_CHANNELS, "teacher_channels", self.teacher_channels,
+             ", ".join(TEACHER_CHANNELS))
         need(self.teacher_stage in SINGLE_ROBOT_STAGES, "teacher_stage", self.teacher_stage,
              ", ".join(SINGLE_ROBOT_STAGES) + " (the planner expert ignores other robots)")
         need(self.warm_start in ("none", "dagger"), "warm_start", self.warm_start, "none, dagger")
@@ -528,10 +528,7 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
                        f"{teacher.filled} kept")
                 (bar.write if bar is not None else print)(msg)
             t0 = time.time()
-            if teacher_arrays is not None:
-                runner, metrics = stage.trainer.update_chunk(runner, cfg.chunk_updates, teacher_arrays)
-            else:
-                runner, metrics = stage.trainer.update_chunk(runner, cfg.chunk_updates)
+            runner, metrics = stage.trainer.update_chunk(runner, cfg.chunk_updates, teacher_arrays)  # None: PPO alone
             metrics = jax.device_get(metrics)
             dt = time.time() - t0
             n = cfg.chunk_updates

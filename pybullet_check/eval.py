@@ -319,7 +319,7 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
         path = [pos.copy()] if record else None
         z_prev = z
         for t in range(t_max):
-            stack = f32(frames[:, ::lid.frame_stride])
+            stack = f32(sensor.stack_of(frames, lid.frame_stride))
             cmd = np.asarray(actor(stack, f32(vel), f32(pos), f32(yaw), f32(vxy), goal32, active, obstacles), np.float64)
             cmd = np.where(active[:, None], cmd, 0.0)
             world.step(cmd)
