@@ -66,7 +66,7 @@ from .cli import parse_valid
 from .config import PRESETS, SINGLE_ROBOT_STAGES, Config
 from .dynamics import action_from_command, command_from_action
 from .expert import ExpertConfig, ExpertField, control_config, make_expert, plan_fields, sample_scenes
-from .networks import POLICIES, init_params, make_network, network_kwargs
+from .networks import POLICIES, RANGE_ENCODINGS, init_params, make_network, network_kwargs
 from .ppo import flat_inputs
 from .types import Obstacles, Scene
 
@@ -118,6 +118,8 @@ class ImitationConfig:
     """episode limit of the environment config written to the checkpoint (lstp-nav: 625)"""
     frame_stride: int = 1
     """control steps between the stacked LiDAR frames (``LidarConfig.frame_stride``; SPEC: 1)"""
+    range_encoding: str = "linear"
+    """how the network reads its scan ranges (``networks.encode_ranges``; SPEC: linear)"""
     seed: int = 0
     keep_checkpoints: int = 3
     """checkpoints kept (0: all)"""
@@ -151,6 +153,8 @@ class ImitationConfig:
         need(self.max_steps >= 1, "max_steps", self.max_steps, ">= 1")
         need(isinstance(self.frame_stride, int) and self.frame_stride >= 1, "frame_stride", self.frame_stride,
              "an integer >= 1 (1: consecutive scans)")
+        need(self.range_encoding in RANGE_ENCODINGS, "range_encoding", self.range_encoding,
+             ", ".join(RANGE_ENCODINGS))
         need(1 <= self.rollout_steps <= self.max_steps, "rollout_steps", self.rollout_steps,
              f"[1, --max-steps {self.max_steps}]")
         need(self.updates >= 1, "updates", self.updates, ">= 1")
@@ -171,7 +175,7 @@ class ImitationConfig:
         return control_config(stage, self.control_hz, self.max_steps, self.frame_stride)
 
     def net_kwargs(self) -> dict:
-        kw = network_kwargs(self.env_config(self.stages[-1]))
+        kw = network_kwargs(self.env_config(self.stages[-1]), self.range_encoding)
         if self.policy != "cnn":
             kw["hidden"] = self.net_hidden
         return kw

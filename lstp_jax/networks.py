@@ -24,7 +24,8 @@ angular speed w       w_max                       ``w_max`` (pi rad/s)
 ====================  ==========================  =================
 
 so every input lies in [0, 1] or [-1, 1]. ``network_kwargs(config)`` derives these scales from
-an environment ``Config``.
+an environment ``Config``. ``range_encoding="log"`` (a departure from the paper, off by default)
+reads the ranges on a log scale from the body's edge instead (``encode_ranges``).
 
 The GRU is implemented here as an explicit loop over the (static, small) number of frames
 with the gate weights of the three gates concatenated (one input projection for all frames at
@@ -97,14 +98,20 @@ def command_from_action(a: Array, v_max: float, w_max: float) -> tuple[Array, Ar
     c = dynamics.command_from_action(jnp.asarray(a), v_max, w_max)
     return c[..., 0], c[..., 1]
 
-def network_kwargs(config: Any) -> dict[str, float]:
-    """The normalisation scales of ``make_network`` taken from an environment ``Config``."""
-    return dict(
+def network_kwargs(config: Any, range_encoding: str = "linear") -> dict[str, Any]:
+    """The normalisation scales of ``make_network`` taken from an environment ``Config``; a
+    ``range_encoding`` other than the spec's ``linear`` adds it and its floor, the robot radius."""
+    if range_encoding not in RANGE_ENCODINGS:
+        raise ValueError(f"unknown range_encoding {range_encoding!r}; allowed: {', '.join(RANGE_ENCODINGS)}")
+    kw: dict[str, Any] = dict(
         max_range=float(config.lidar.max_range),
         goal_clip=float(config.lidar.goal_clip),
         v_max=float(config.robot.v_max),
         w_max=float(config.robot.w_max),
     )
+    if range_encoding != "linear":
+        kw.update(range_encoding=range_encoding, range_floor=float(config.robot.radius))
+    return kw
 
 
 def _stacked_orthogonal(n_blocks: int) -> Callable:
@@ -170,9 +177,32 @@ def _matmul(compute_dtype: str) -> Callable:
     return lambda x, w: dot(x, w, (((x.ndim - 1,), (0,)), ((), ())))
 
 
+RANGE_ENCODINGS = ("linear", "log")
+"""How a network reads its scan ranges (``range_encoding``): ``linear``, d / max_range (SPEC §7,
+the paper); ``log``, ``encode_ranges``' log scale from the body's edge (a departure, attempt 32)."""
+
+
+def encode_ranges(d: Array, encoding: str, max_range: float, range_floor: float) -> Array:
+    """Scan ranges d (metres from the robot centre) as the network's input in [0, 1].
+
+    ``linear``: d / max_range. ``log``: log(d / r0) / log(max_range / r0) clipped to [0, 1], with
+    r0 = ``range_floor`` (the body radius: no reading of a free robot is shorter), so that a
+    centimetre of clearance near the body moves the input as much as max_range / r0 ~ 22 times
+    more of it far away: at r0 = 0.18, 4 m, 1 cm of clearance reads 0.017 (linear 0.048), 5 cm
+    0.079 (0.058), 1 m 0.55 (0.25). The numpy runtime (``export.runtime``) repeats it."""
+    if encoding == "linear":
+        return d / max_range
+    if encoding == "log":
+        if not 0 < range_floor < max_range:
+            raise ValueError(f"range_floor = {range_floor} must lie in (0, max_range = {max_range})")
+        x = jnp.log(jnp.maximum(d, range_floor) / range_floor) / math.log(max_range / range_floor)
+        return jnp.minimum(x, 1.0)
+    raise ValueError(f"unknown range_encoding {encoding!r}; allowed: {', '.join(RANGE_ENCODINGS)}")
+
+
 def _normalise(m: nn.Module, scans: Array, state: Array) -> tuple[Array, Array]:
     """Shared input normalisation of module ``m`` (see the module docstring)."""
-    scans = jnp.asarray(scans, jnp.float32) / m.max_range
+    scans = encode_ranges(jnp.asarray(scans, jnp.float32), m.range_encoding, m.max_range, m.range_floor)
     scale = jnp.array([m.goal_clip, m.heading_scale, m.v_max, m.w_max], jnp.float32)
     state = jnp.asarray(state, jnp.float32) / scale
     return scans, state
@@ -344,6 +374,10 @@ class LSTPNet(nn.Module):
     mlp: Sequence[int] = (256, 128)
     action_dim: int = 2
     max_range: float = 4.0
+    range_encoding: str = "linear"
+    """scan input: ``linear`` (SPEC) or ``log`` (``encode_ranges``)"""
+    range_floor: float = 0.18
+    """r0 of the ``log`` encoding: the robot radius (m)"""
     goal_clip: float = 4.0
     heading_scale: float = math.pi
     v_max: float = 1.0
@@ -390,6 +424,10 @@ class CNNPolicy(nn.Module):
     dense: Sequence[int] = (256, 128)
     action_dim: int = 2
     max_range: float = 4.0
+    range_encoding: str = "linear"
+    """scan input: ``linear`` (SPEC) or ``log`` (``encode_ranges``)"""
+    range_floor: float = 0.18
+    """r0 of the ``log`` encoding: the robot radius (m)"""
     goal_clip: float = 4.0
     heading_scale: float = math.pi
     v_max: float = 1.0

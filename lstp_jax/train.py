@@ -48,7 +48,7 @@ import jax.numpy as jnp
 from . import checkpoint as ckpt_mod
 from .config import PRESETS, REWARD_CALIBRATIONS, SINGLE_ROBOT_STAGES, Config, preset
 from .env import NavEnv
-from .networks import POLICIES, make_network, network_kwargs, resolve_compute_dtype
+from .networks import POLICIES, RANGE_ENCODINGS, make_network, network_kwargs, resolve_compute_dtype
 from .ppo import PPOConfig, make_train, shard_runner
 
 
@@ -143,6 +143,11 @@ class TrainConfig:
     """control steps between the 5 stacked LiDAR frames (``LidarConfig.frame_stride``; SPEC and the
     paper: 1, consecutive scans, 0.27 s of history at 15 Hz; 5 spreads the stack over 1.33 s at 15 Hz,
     a departure from the paper). The checkpoint's config carries it to evaluation, PyBullet and export"""
+    range_encoding: str = "linear"
+    """how the network reads its scan ranges (``networks.encode_ranges``): ``linear``, d / max_range
+    (SPEC §7, the paper); ``log``, a log scale from the body's edge, ~6x the resolution of the last
+    centimetres of clearance (a departure from the paper, attempt 32). Carried by the checkpoint's
+    network kwargs to evaluation, PyBullet and export"""
     num_obstacles: int = -1
     """override the preset's obstacle count (-1: the preset's)"""
     seed: int = 0
@@ -245,6 +250,8 @@ class TrainConfig:
         need(self.max_steps >= 1, "max_steps", self.max_steps, ">= 1")
         need(isinstance(self.frame_stride, int) and self.frame_stride >= 1, "frame_stride", self.frame_stride,
              "an integer >= 1 (1: consecutive scans, the spec)")
+        need(self.range_encoding in RANGE_ENCODINGS, "range_encoding", self.range_encoding,
+             ", ".join(RANGE_ENCODINGS))
         need(self.chunk_updates >= 1, "chunk_updates", self.chunk_updates, ">= 1")
         need(self.checkpoint_every >= 1, "checkpoint_every", self.checkpoint_every, ">= 1")
         need(self.keep_checkpoints >= 0, "keep_checkpoints", self.keep_checkpoints, ">= 0")
@@ -314,7 +321,7 @@ class TrainConfig:
                                episodes=max(self.dagger_episodes, len(self.dagger_stages())),
                                updates=self.dagger_updates, control_hz=self.control_hz,
                                max_steps=self.max_steps, rollout_steps=min(400, self.max_steps), seed=self.seed,
-                               frame_stride=self.frame_stride,
+                               frame_stride=self.frame_stride, range_encoding=self.range_encoding,
                                overwrite=True, no_progress=not self.progress)
 
     def env_config(self, stage: str) -> Config:
@@ -339,7 +346,7 @@ class TrainConfig:
         return self.num_envs if preset(stage).world.num_agents == 1 else self.num_envs_multi
 
     def net_kwargs(self, stage: str) -> dict:
-        kw = network_kwargs(self.env_config(stage))
+        kw = network_kwargs(self.env_config(stage), self.range_encoding)
         if self.policy != "cnn":
             kw["hidden"] = self.net_hidden
         return kw
