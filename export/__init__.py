@@ -104,7 +104,10 @@ def export_policy(policy_name: str, params: Any, env_config: Any, out_dir: str |
         "normalisation": {"max_range": float(net.max_range), "goal_distance": float(net.goal_clip),
                           "goal_heading": float(net.heading_scale), "v": float(net.v_max),
                           "w": float(net.w_max),
-                          "rule": "scans / max_range; [d, psi, v, w] / [goal_distance, goal_heading, v, w]"},
+                          "range_encoding": str(net.range_encoding), "range_floor": float(net.range_floor),
+                          "rule": "scans / max_range (range_encoding linear) or min(1, log(max(d, range_floor) / "
+                                  "range_floor) / log(max_range / range_floor)) (log); "
+                                  "[d, psi, v, w] / [goal_distance, goal_heading, v, w]"},
         "inputs": {"frames": [int(lid.frames), int(lid.beam_count)], "goal": "[distance, heading]",
                    "vel": "[v, w] measured"},
         "control_dt": float(env_config.robot.dt),

@@ -20,7 +20,8 @@ them to <= 1e-5 (tested). The implementation is algebraically re-arranged for sp
 structurally identical:
 
 * the input normalisation (scan / max_range, state / [goal_clip, pi, v_max, w_max]) is folded
-  into the first layer's weights;
+  into the first layer's weights (a policy trained with ``range_encoding: log`` has its ranges
+  encoded first, as ``lstp_jax.networks.encode_ranges`` does);
 * GRU: the three gates' kernels are concatenated (one input projection for all frames at once,
   one (H, 3H) recurrent product per step), and the first step (h_0 = 0) skips the recurrent
   product; equations are those of ``flax.linen.GRUCell``;
@@ -116,7 +117,22 @@ class Policy:
                 raise ValueError(f"weights.npz: {k} has {int(v.size - np.isfinite(v).sum())} non-finite value(s); "
                                  f"re-export the policy from a good checkpoint")
         norm = spec["normalisation"]
-        self._scan_scale = 1.0 / float(norm["max_range"])
+        # scans / max_range (SPEC) is folded into the first layer; the log encoding (older exports:
+        # linear) is applied to the ranges before it, as lstp_jax.networks.encode_ranges does
+        self.range_encoding = str(norm.get("range_encoding", "linear"))
+        self.range_floor = float(norm.get("range_floor", 0.18))
+        if self.range_encoding == "linear":
+            self._scan_scale = 1.0 / float(norm["max_range"])
+        elif self.range_encoding == "log":
+            if not 0 < self.range_floor < float(norm["max_range"]):
+                raise ValueError(f"policy.json: normalisation.range_floor = {self.range_floor} must lie in "
+                                 f"(0, max_range = {norm['max_range']})")
+            self._scan_scale = 1.0
+            self._log_floor = np.float32(self.range_floor)
+            self._log_scale = np.float32(1.0 / math.log(float(norm["max_range"]) / self.range_floor))
+        else:
+            raise ValueError(f"policy.json: normalisation.range_encoding = {self.range_encoding!r} is unknown; "
+                             f"allowed: linear, log")
         self._state_scale = np.array([1.0 / float(norm["goal_distance"]), 1.0 / float(norm["goal_heading"]),
                                       1.0 / float(norm["v"]), 1.0 / float(norm["w"])], np.float64)
         if self.policy in ("lstp", "gru", "linear"):
@@ -378,10 +394,17 @@ class Policy:
             return frames[0], state[0], True
         return frames, state, False
 
+    def _encode(self, frames: np.ndarray) -> np.ndarray:
+        """The ranges as the first layer reads them (``linear``: as they are, the scale is folded)."""
+        if self.range_encoding == "linear":
+            return frames
+        x = np.log(np.maximum(frames, self._log_floor) / self._log_floor) * self._log_scale
+        return np.minimum(x, np.float32(1.0)).astype(np.float32)
+
     def action_mean(self, frames, goal, vel) -> np.ndarray:
         """The Gaussian mean a (B, 2) (or (2,)) before the tanh mapping."""
         frames, state, single = self._prepare(frames, goal, vel)
-        return self._forward(frames, state)
+        return self._forward(self._encode(frames), state)
 
     def act(self, frames, goal, vel):
         """Deterministic command (v, w) for frame stack(s), goal [d, psi] and measured [v, w].
@@ -394,7 +417,7 @@ class Policy:
         raises ValueError.
         """
         frames, state, single = self._prepare(frames, goal, vel)
-        t = np.tanh(self._forward(frames, state))
+        t = np.tanh(self._forward(self._encode(frames), state))
         v = (t[..., 0] + np.float32(1.0)) * self._v_out
         w = t[..., 1] * self._w_out
         if single:

@@ -77,6 +77,18 @@ def test_frame_stride_reaches_the_clone_and_the_evaluation():
         preset("single-30").override(lidar={"frame_stride": 0})
 
 
+def test_range_encoding_reaches_the_clone_and_the_checkpoint_network():
+    """``--range-encoding log`` reaches the DAgger warm start's network and the network kwargs a
+    checkpoint records (which evaluation, PyBullet and export rebuild the network from)."""
+    from lstp_jax.train import TrainConfig
+    tc = TrainConfig(range_encoding="log")
+    for kw in (tc.net_kwargs("single-30"), tc.imitation_config("unused").net_kwargs()):
+        assert kw["range_encoding"] == "log" and kw["range_floor"] == 0.18
+    assert "range_encoding" not in TrainConfig().net_kwargs("single-30")  # the spec's linear: as before
+    with pytest.raises(ValueError, match="--range-encoding = 'sqrt'"):
+        TrainConfig(range_encoding="sqrt").validate()
+
+
 def test_api_summary_and_determinism(run_dir, api_result):
     r = api_result
     assert r["trials"] == 3 and r["protocol"] == "table1" and r["policy"].startswith("LSTP-Net")

@@ -84,6 +84,28 @@ def test_runtime_matches_flax(exported, name):
     assert abs(vs - v[0]) < 1e-5 and abs(ws - w[0]) < 1e-5
 
 
+@pytest.mark.parametrize("name", ["lstp", "cnn"])
+def test_runtime_matches_flax_with_log_ranges(tmp_path, name):
+    """A policy trained with ``range_encoding: log``: policy.json says so and the numpy runtime
+    encodes the ranges as the Flax network does (to 1e-5), which the linear reading would not."""
+    net = make_network(name, range_encoding="log", range_floor=0.18)
+    params = _random_params(net, 11)
+    d = export_policy(name, params, CFG, tmp_path / name, {"step": 1, "config_hash": "x"},
+                      net_kwargs={"range_encoding": "log", "range_floor": 0.18})
+    spec = json.loads((d / "policy.json").read_text())
+    assert spec["normalisation"]["range_encoding"] == "log" and spec["normalisation"]["range_floor"] == 0.18
+    scans, goal, vel = _inputs(3)
+    mean, _, _ = jax.jit(net.apply)(params, scans, np.concatenate([goal, vel], 1))
+    pol = Policy.load(d)
+    np.testing.assert_allclose(pol.action_mean(scans, goal, vel), np.asarray(mean), atol=1e-5, rtol=0)
+    lin, _, _ = jax.jit(make_network(name).apply)(params, scans, np.concatenate([goal, vel], 1))
+    assert np.abs(np.asarray(lin) - np.asarray(mean)).max() > 1e-3
+    spec["normalisation"]["range_encoding"] = "sqrt"
+    (d / "policy.json").write_text(json.dumps(spec))
+    with pytest.raises(ValueError, match="range_encoding = 'sqrt' is unknown"):
+        Policy.load(d)
+
+
 def test_policy_json(exported):
     _, d, *_ = exported["lstp"]
     spec = json.loads((d / "policy.json").read_text())

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from lstp_jax.config import preset
-from lstp_jax.networks import (POLICIES, GRU, LastFrameAttention, command_from_action, init_params, make_network,
-                               network_kwargs, param_count)
+from lstp_jax.networks import (POLICIES, GRU, LastFrameAttention, command_from_action, encode_ranges, init_params,
+                               make_network, network_kwargs, param_count)
 
 B = 8  # one batch size for every jitted call (as in test_export): each net compiles once
 
@@ -157,6 +157,46 @@ def test_normalisation_scales(nets, inputs):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
     kw = network_kwargs(preset("single-30"))
     assert kw == dict(max_range=4.0, goal_clip=4.0, v_max=1.0, w_max=math.pi)
+
+
+def test_log_range_encoding_against_math_log():
+    """``encode_ranges(..., "log")`` against the closed form in float64 ``math.log`` on random ranges
+    (below the floor, inside, beyond max range), its end points and its spread of the last centimetres."""
+    rng = np.random.default_rng(5)
+    r0, R = 0.18, 4.0
+    d = np.concatenate([rng.uniform(0.0, 5.0, 400), [0.0, r0, R, 6.0]]).astype(np.float32)
+    ref = np.array([min(1.0, math.log(max(x, r0) / r0) / math.log(R / r0)) for x in d.astype(np.float64)])
+    got = np.asarray(encode_ranges(jnp.asarray(d), "log", R, r0))
+    np.testing.assert_allclose(got, ref, atol=2e-6, rtol=0)
+    assert got[-4] == 0.0 and got[-3] == 0.0 and abs(got[-2] - 1.0) < 1e-6 and got[-1] == 1.0
+    np.testing.assert_allclose(np.asarray(encode_ranges(jnp.asarray(d), "linear", R, r0)), d / R, rtol=1e-6)
+    near = np.asarray(encode_ranges(jnp.array([r0 + 0.01, r0 + 0.05], jnp.float32), "log", R, r0))
+    assert (near[1] - near[0]) / (0.04 / R) > 5  # the last 5 cm of clearance: > 5x the linear spread
+    with pytest.raises(ValueError, match="unknown range_encoding 'sqrt'"):
+        encode_ranges(jnp.asarray(d), "sqrt", R, r0)
+    with pytest.raises(ValueError, match="range_floor = 0.0"):
+        encode_ranges(jnp.asarray(d), "log", R, 0.0)
+
+
+@pytest.mark.parametrize("name", ["lstp", "cnn"])
+def test_log_encoded_network_reads_the_encoded_ranges(nets, inputs, name):
+    """A ``range_encoding="log"`` network on ranges d is the linear network on ranges
+    max_range * encode(d): the encoding replaces d / max_range and nothing else; and
+    ``network_kwargs`` adds the encoding and the robot radius only when it is not the spec's."""
+    _, params, apply = nets[name]
+    scans, state = inputs
+    net = make_network(name, range_encoding="log", range_floor=0.18)
+    out = jax.jit(net.apply)(params, scans, state)
+    enc = np.array([[[min(1.0, math.log(max(x, 0.18) / 0.18) / math.log(4.0 / 0.18)) for x in f] for f in b]
+                    for b in scans.astype(np.float64)], np.float32)
+    ref = apply(params, enc * 4.0, state)
+    for a, b in zip(out, ref):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=2e-5)
+    assert np.abs(np.asarray(out[0]) - np.asarray(apply(params, scans, state)[0])).max() > 1e-4
+    kw = network_kwargs(preset("single-30"), "log")
+    assert kw["range_encoding"] == "log" and kw["range_floor"] == preset("single-30").robot.radius
+    with pytest.raises(ValueError, match="unknown range_encoding"):
+        network_kwargs(preset("single-30"), "inverse")
 
 
 def test_gru_matches_flax_grucell(nets):
