@@ -370,7 +370,7 @@ class Policy:
 
     # -- public API --------------------------------------------------------------------------
     def _prepare(self, frames, goal, vel):
-        frames = clean_ranges(frames, self.max_range)
+        frames = self._encode(clean_ranges(frames, self.max_range))
         single = frames.ndim == 2
         if single:
             frames = frames[None]
@@ -399,12 +399,12 @@ class Policy:
         if self.range_encoding == "linear":
             return frames
         x = np.log(np.maximum(frames, self._log_floor) / self._log_floor) * self._log_scale
-        return np.minimum(x, np.float32(1.0)).astype(np.float32)
+        return np.minimum(x, np.float32(1.0))
 
     def action_mean(self, frames, goal, vel) -> np.ndarray:
         """The Gaussian mean a (B, 2) (or (2,)) before the tanh mapping."""
         frames, state, single = self._prepare(frames, goal, vel)
-        return self._forward(self._encode(frames), state)
+        return self._forward(frames, state)
 
     def act(self, frames, goal, vel):
         """Deterministic command (v, w) for frame stack(s), goal [d, psi] and measured [v, w].
@@ -417,7 +417,7 @@ class Policy:
         raises ValueError.
         """
         frames, state, single = self._prepare(frames, goal, vel)
-        t = np.tanh(self._forward(self._encode(frames), state))
+        t = np.tanh(self._forward(frames, state))
         v = (t[..., 0] + np.float32(1.0)) * self._v_out
         w = t[..., 1] * self._w_out
         if single:

@@ -186,10 +186,11 @@ def encode_ranges(d: Array, encoding: str, max_range: float, range_floor: float)
     """Scan ranges d (metres from the robot centre) as the network's input in [0, 1].
 
     ``linear``: d / max_range. ``log``: log(d / r0) / log(max_range / r0) clipped to [0, 1], with
-    r0 = ``range_floor`` (the body radius: no reading of a free robot is shorter), so that a
-    centimetre of clearance near the body moves the input as much as max_range / r0 ~ 22 times
-    more of it far away: at r0 = 0.18, 4 m, 1 cm of clearance reads 0.017 (linear 0.048), 5 cm
-    0.079 (0.058), 1 m 0.55 (0.25). The numpy runtime (``export.runtime``) repeats it."""
+    r0 = ``range_floor`` (the body radius: no reading of a free robot is shorter). The input's slope
+    is 1 / (d log(max_range / r0)), so a centimetre near the body moves it max_range / r0 (~22) times
+    as much as a centimetre at max range: at r0 = 0.18 m and 4 m, 1 cm of clearance reads 0.017
+    (linear 0.048), 5 cm 0.079 (0.058), 1 m 0.55 (0.25). The numpy runtime (``export.runtime``)
+    repeats it."""
     if encoding == "linear":
         return d / max_range
     if encoding == "log":
