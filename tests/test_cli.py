@@ -41,6 +41,8 @@ COMMANDS = {
     "python scripts/trap_anatomy.py": "scripts/trap_anatomy.py:TrapAnatomyConfig",
     "python scripts/screen_tail.py": "scripts/screen_tail.py:ScreenConfig",
     "python scripts/frontier.py": "scripts/frontier.py:FrontierConfig",
+    "python scripts/bottleneck_outcomes.py": "scripts/bottleneck_outcomes.py:BottleneckConfig",
+    "python scripts/trap_escape_probe.py": "scripts/trap_escape_probe.py:ProbeConfig",
 }
 CONFIGS = list(COMMANDS.values())
 POSITIONAL = {"checkpoint", "policies", "run", "runs", "dest", "folders", "files"}  # fields given without a flag
