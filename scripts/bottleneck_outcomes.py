@@ -48,6 +48,11 @@ class BottleneckConfig:
     """m, the planner's grid cell"""
     json: Optional[str] = None
     """also write the classes and every trial's margin and outcomes as JSON here"""
+    plot: Optional[str] = None
+    """also draw (PNG) up to --plot-trials trials that the first run leaves trapped in the widest class
+    that has any, every run on the same trials (one row per run)"""
+    plot_trials: int = 6
+    """trials in --plot"""
 
 
 def bottleneck_margins(obstacles, starts: np.ndarray, goals: np.ndarray, config, margins, res: float) -> np.ndarray:
@@ -72,6 +77,28 @@ def bottleneck_margins(obstacles, starts: np.ndarray, goals: np.ndarray, config,
                 break
             out[e] = m
     return out
+
+
+def plot_open_traps(a: BottleneckConfig, bott: np.ndarray, outcomes: dict, margins) -> None:
+    """``--plot``: the first run's traps in the widest class that has any, every run's paths there."""
+    from lstp_jax.evaluate import evaluate_policy
+    from lstp_jax.viz import plot_trajectories
+    first = outcomes[a.runs[0]]
+    for m in sorted(margins, reverse=True):
+        pick = [int(i) for i in np.nonzero((bott == m) & (first == "trap"))[0]][: a.plot_trials]
+        if pick:
+            break
+    else:
+        print("\n--plot: the first run has no trap in any class with a path; nothing drawn")
+        return
+    results = []
+    for run in a.runs:
+        r = evaluate_policy(run, a.protocol, max(pick) + 1, a.seed, trajectories=max(pick) + 1, with_records=False)
+        r["trajectories"] = [t for t in r["trajectories"] if t["episode"] in pick]
+        results.append(r)
+    plot_trajectories(results, a.plot, title=f"{a.protocol}, seed {a.seed}: traps of {Path(a.runs[0]).name} where the "
+                      f"planner's way keeps >= {m:g} m beyond the body (episodes {', '.join(map(str, pick))})")
+    print(f"\nwrote {a.plot}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -114,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
         name = "none (< %g)" % margins[0] if c < 0 else f"{c:g}"
         print(f"| {name} | {len(idx)} | " + " | ".join(
             "{success:.0f} / {collision:.0f} / {trap:.0f}".format(**cells[r]) for r in a.runs) + " |")
+    if a.plot:
+        plot_open_traps(a, bott, outcomes, margins)
     if a.json:
         Path(a.json).write_text(json.dumps({"protocol": a.protocol, "seed": a.seed, "episodes": a.episodes,
                                             "margins": margins, "res": a.res, "classes": rows,
