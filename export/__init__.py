@@ -72,6 +72,9 @@ def export_policy(policy_name: str, params: Any, env_config: Any, out_dir: str |
     net_kwargs = dict(net_kwargs or {})
     lid = env_config.lidar
     net = make_network(policy_name, **net_kwargs)
+    if getattr(net, "stall_input", False):
+        raise ValueError("the network reads the stall clock (trained with --stall-input), which the numpy runtime "
+                         "does not compute yet; export a policy trained without it")
     flat = flatten_params(params)
     want = flatten_params(jax.eval_shape(lambda: init_params(net, jax.random.key(0), lid.frames,
                                                             lid.beam_count)), convert=False)

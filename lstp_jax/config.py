@@ -44,6 +44,7 @@ class LidarConfig:
     frames: int = 5  # frame stack, oldest first
     frame_stride: int = 1  # control steps between the stacked frames (SPEC: 1, consecutive scans)
     goal_clip: float = 4.0  # m, goal distance feature clipped to (0, goal_clip]
+    stall_progress: float = 0.1  # m: the stall clock restarts when the goal distance falls this far below its best
     broad_phase_k: int = 0  # >0: ray-cast only the k nearest obstacles (0: all)
 
     @property
@@ -280,6 +281,7 @@ class Config:
         need(isinstance(li.frame_stride, int) and li.frame_stride >= 1, "lidar.frame_stride", li.frame_stride,
              "an integer >= 1 (1: consecutive scans)")
         pos(li.goal_clip, "lidar.goal_clip")
+        pos(li.stall_progress, "lidar.stall_progress")
         need(isinstance(li.broad_phase_k, int) and li.broad_phase_k >= 0, "lidar.broad_phase_k", li.broad_phase_k,
              "an integer >= 0 (0 = cast against every obstacle)")
         pos(dy.wheel_separation, "dynamics.wheel_separation")

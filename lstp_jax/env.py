@@ -135,6 +135,8 @@ class EnvState:
     collisions: jax.Array  # (A,) int32 collisions since the last fresh start
     buffer: ReplayBuffer
     ep_steps: jax.Array  # (A,) steps of the current agent-episode
+    best_dist: jax.Array  # (A,) the goal distance at the last stall-clock restart (``Observation.stall``)
+    stall: jax.Array  # (A,) int32 steps since the goal distance last fell lidar.stall_progress below best_dist
 
 
 @struct.dataclass
@@ -190,10 +192,10 @@ class Moved:
     hit: Hit
 
 
-def _observe(state: EnvState, lidar: LidarConfig) -> Observation:
+def _observe(state: EnvState, lidar: LidarConfig, dt: float) -> Observation:
     return Observation(scans=sensor.stack_of(state.frames, lidar.frame_stride),
                        goal=sensor.goal_features(state.pos, state.yaw, state.goal, lidar.goal_clip),
-                       vel=state.vel)
+                       vel=state.vel, stall=state.stall.astype(jnp.float32) * dt)
 
 
 class NavEnv:
@@ -231,13 +233,14 @@ class NavEnv:
         frames = sensor.fill_frames(z, cfg.lidar.history)
         zeros2 = jnp.zeros((a, 2), jnp.float32)
         snap = Snapshot(pos=scene.start_pos, yaw=scene.start_yaw, wheels=zeros2, vel=zeros2, frames=frames)
+        dist = jnp.linalg.norm(scene.goal - scene.start_pos, axis=-1)
         state = EnvState(
             scene=scene, pos=scene.start_pos, yaw=scene.start_yaw, wheels=zeros2, vel=zeros2, frames=frames,
-            goal=scene.goal, dist=jnp.linalg.norm(scene.goal - scene.start_pos, axis=-1),
-            t=jnp.zeros((), jnp.int32), active=jnp.ones((a,), bool),
+            goal=scene.goal, dist=dist, t=jnp.zeros((), jnp.int32), active=jnp.ones((a,), bool),
             collisions=jnp.zeros((a,), jnp.int32),
-            buffer=init_buffer(snap, cfg.replay.buffer_len), ep_steps=jnp.zeros((a,), jnp.int32))
-        return state, _observe(state, cfg.lidar)
+            buffer=init_buffer(snap, cfg.replay.buffer_len), ep_steps=jnp.zeros((a,), jnp.int32),
+            best_dist=dist, stall=jnp.zeros((a,), jnp.int32))
+        return state, _observe(state, cfg.lidar, cfg.robot.dt)
 
     def reset(self, key: jax.Array) -> tuple[EnvState, Observation]:
         k1, k2 = jax.random.split(key)
@@ -438,10 +441,16 @@ class NavEnv:
             "active": active_next, "ep_steps": ep_steps, "cmd": mid.cmd, **mid.hit.as_info(),
         }
         ep_steps = jnp.where(terminated, 0, ep_steps) if train else ep_steps
+        # the stall clock: restarts at a restore, a re-spawn, a new goal and whenever the goal distance
+        # falls lidar.stall_progress below its value at the last restart; runs while the agent is active
+        restart = restored | respawned | mid.new_goal | (dist_next < state.best_dist - cfg.lidar.stall_progress)
+        best_dist = jnp.where(restart, dist_next, state.best_dist)
+        stall = jnp.where(restart, 0, state.stall + active.astype(jnp.int32))
         new_state = EnvState(scene=state.scene, pos=pos, yaw=yaw, wheels=mid.wheels, vel=mid.vel,
                              frames=frames, goal=goal, dist=dist_next, t=t, active=active_next,
-                             collisions=mid.collisions, buffer=buffer, ep_steps=ep_steps)
-        obs = _observe(new_state, cfg.lidar)
+                             collisions=mid.collisions, buffer=buffer, ep_steps=ep_steps,
+                             best_dist=best_dist, stall=stall)
+        obs = _observe(new_state, cfg.lidar, rb.dt)
         done = terminated | truncated
         info["final_obs"] = obs
         return new_state, obs, r, done, info

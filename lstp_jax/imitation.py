@@ -66,7 +66,7 @@ from .cli import parse_valid
 from .config import PRESETS, SINGLE_ROBOT_STAGES, Config
 from .dynamics import action_from_command, command_from_action
 from .expert import ExpertConfig, ExpertField, control_config, make_expert, plan_fields, sample_scenes
-from .networks import POLICIES, RANGE_ENCODINGS, init_params, make_network, network_kwargs
+from .networks import POLICIES, RANGE_ENCODINGS, init_params, make_network, network_kwargs, state_dim
 from .ppo import flat_inputs
 from .types import Obstacles, Scene
 
@@ -120,6 +120,8 @@ class ImitationConfig:
     """control steps between the stacked LiDAR frames (``LidarConfig.frame_stride``; SPEC: 1)"""
     range_encoding: str = "linear"
     """how the network reads its scan ranges (``networks.encode_ranges``; SPEC: linear)"""
+    stall_input: bool = False
+    """the network's fifth state input, the stall clock (``lstp_jax.train --stall-input``)"""
     seed: int = 0
     keep_checkpoints: int = 3
     """checkpoints kept (0: all)"""
@@ -175,7 +177,7 @@ class ImitationConfig:
         return control_config(stage, self.control_hz, self.max_steps, self.frame_stride)
 
     def net_kwargs(self) -> dict:
-        kw = network_kwargs(self.env_config(self.stages[-1]), self.range_encoding)
+        kw = network_kwargs(self.env_config(self.stages[-1]), self.range_encoding, self.stall_input)
         if self.policy != "cnn":
             kw["hidden"] = self.net_hidden
         return kw
@@ -231,6 +233,7 @@ def make_collector(cfg: ImitationConfig, net, env_cfg: Config, chunk: int = 25):
     rb = ecfg.robot
 
     reset = jax.jit(jax.vmap(env.reset_to))
+    stall = state_dim(net) == 5
 
     @jax.jit
     def run_chunk(params, state, obs, fields, beta, key):
@@ -238,14 +241,14 @@ def make_collector(cfg: ImitationConfig, net, env_cfg: Config, chunk: int = 25):
             state, obs = carry
             k_mix, k_step = jax.random.split(k)
             cmd_exp = expert(fields, state)  # (E, A, 2)
-            scans, st = flat_inputs(obs)
+            scans, st = flat_inputs(obs, stall)
             mean, _, _ = net.apply(params, scans, st)
             cmd_pol = command_from_action(mean.reshape(cmd_exp.shape), rb.v_max, rb.w_max)
             use = jax.random.uniform(k_mix, cmd_exp.shape[:1]) < beta
             cmd = jnp.where(use[:, None, None], cmd_exp, cmd_pol)
             label = action_from_command(cmd_exp, rb.v_max, rb.w_max, eps=cfg.label_eps)
             state2, obs2, rew, _, info = env.batch_step_command(k_step, state, cmd)
-            rec = {"scans": obs.scans, "state": jnp.concatenate([obs.goal, obs.vel], -1), "label": label,
+            rec = {"scans": obs.scans, "state": st.reshape(obs.goal.shape[:-1] + st.shape[-1:]), "label": label,
                    "active": state.active, "expert": jnp.broadcast_to(use[:, None], state.active.shape),
                    "reward": rew, "arrived": info["arrived"], "collided": info["collided"],
                    "pos": state.pos, "yaw": state.yaw, "cmd_expert": cmd_exp, "cmd": info["cmd"]}

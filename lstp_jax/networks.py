@@ -98,9 +98,11 @@ def command_from_action(a: Array, v_max: float, w_max: float) -> tuple[Array, Ar
     c = dynamics.command_from_action(jnp.asarray(a), v_max, w_max)
     return c[..., 0], c[..., 1]
 
-def network_kwargs(config: Any, range_encoding: str = "linear") -> dict[str, Any]:
+
+def network_kwargs(config: Any, range_encoding: str = "linear", stall_input: bool = False) -> dict[str, Any]:
     """The normalisation scales of ``make_network`` taken from an environment ``Config``; a
-    ``range_encoding`` other than the spec's ``linear`` adds it and its floor, the robot radius."""
+    ``range_encoding`` other than the spec's ``linear`` adds it and its floor, the robot radius;
+    ``stall_input`` adds the stall input (``LSTPNet.stall_input``)."""
     if range_encoding not in RANGE_ENCODINGS:
         raise ValueError(f"unknown range_encoding {range_encoding!r}; allowed: {', '.join(RANGE_ENCODINGS)}")
     kw: dict[str, Any] = dict(
@@ -111,6 +113,8 @@ def network_kwargs(config: Any, range_encoding: str = "linear") -> dict[str, Any
     )
     if range_encoding != "linear":
         kw.update(range_encoding=range_encoding, range_floor=float(config.robot.radius))
+    if stall_input:
+        kw.update(stall_input=True)
     return kw
 
 
@@ -205,8 +209,19 @@ def _normalise(m: nn.Module, scans: Array, state: Array) -> tuple[Array, Array]:
     """Shared input normalisation of module ``m`` (see the module docstring)."""
     scans = encode_ranges(jnp.asarray(scans, jnp.float32), m.range_encoding, m.max_range, m.range_floor)
     scale = jnp.array([m.goal_clip, m.heading_scale, m.v_max, m.w_max], jnp.float32)
-    state = jnp.asarray(state, jnp.float32) / scale
-    return scans, state
+    state = jnp.asarray(state, jnp.float32)
+    want = state_dim(m)
+    if state.shape[-1] != want:
+        raise ValueError(f"state has {state.shape[-1]} entries per sample; this network reads {want} "
+                         f"(goal distance, heading, v, w{', stall' if m.stall_input else ''}: ``ppo.flat_inputs``)")
+    if m.stall_input:
+        return scans, jnp.concatenate([state[..., :4] / scale, jnp.clip(state[..., 4:] / m.stall_scale, 0.0, 1.0)], -1)
+    return scans, state / scale
+
+
+def state_dim(net: Any) -> int:
+    """The state entries per sample that ``net`` reads: 4 (SPEC §7), 5 with ``stall_input``."""
+    return 5 if getattr(net, "stall_input", False) else 4
 
 
 def _gru_forward(x: Array, wi: Array, bi: Array, wh: Array, bhn: Array, compute_dtype: str):
@@ -379,6 +394,11 @@ class LSTPNet(nn.Module):
     """scan input: ``linear`` (SPEC) or ``log`` (``encode_ranges``)"""
     range_floor: float = 0.18
     """r0 of the ``log`` encoding: the robot radius (m)"""
+    stall_input: bool = False
+    """a fifth state input, ``Observation.stall`` (s without progress to the goal) / ``stall_scale``
+    clipped to [0, 1] (not in the paper); the state is then (B, 5)"""
+    stall_scale: float = 10.0
+    """s of stall that read as 1"""
     goal_clip: float = 4.0
     heading_scale: float = math.pi
     v_max: float = 1.0
@@ -429,6 +449,11 @@ class CNNPolicy(nn.Module):
     """scan input: ``linear`` (SPEC) or ``log`` (``encode_ranges``)"""
     range_floor: float = 0.18
     """r0 of the ``log`` encoding: the robot radius (m)"""
+    stall_input: bool = False
+    """a fifth state input, ``Observation.stall`` (s without progress to the goal) / ``stall_scale``
+    clipped to [0, 1] (not in the paper); the state is then (B, 5)"""
+    stall_scale: float = 10.0
+    """s of stall that read as 1"""
     goal_clip: float = 4.0
     heading_scale: float = math.pi
     v_max: float = 1.0
@@ -477,7 +502,7 @@ def init_params(net: nn.Module, key: Array, frames: int = 5, beams: int = 130) -
     instead of eager initialisers that compile every op for every distinct shape.
     """
     return jax.jit(net.init)(key, jnp.zeros((1, frames, beams), jnp.float32),
-                             jnp.zeros((1, 4), jnp.float32))
+                             jnp.zeros((1, state_dim(net)), jnp.float32))
 
 
 def param_count(params: Any) -> int:

@@ -16,6 +16,7 @@ from . import metrics
 from .checkpoint import CheckpointError, LoadedPolicy
 from .config import Config
 from .dynamics import command_from_action
+from .networks import state_dim
 from .orca import OrcaConfig, orca_command
 from .ppo import flat_inputs
 
@@ -85,7 +86,7 @@ def make_actor(spec: PolicySpec, cfg: Config, stochastic: bool = False) -> Calla
 
     def act(params, keys, state, obs):
         e, a = state.pos.shape[:2]
-        scans, st = flat_inputs(obs)
+        scans, st = flat_inputs(obs, state_dim(net) == 5)
         mean, log_std, _ = net.apply(params, scans, st)
         mean = mean.reshape(e, a, 2)
         if stochastic:

@@ -27,6 +27,7 @@ import optax
 from flax import struct
 
 from .env import EnvState, NavEnv
+from .networks import state_dim
 from .types import Observation
 
 
@@ -131,12 +132,14 @@ class Transition(NamedTuple):
     done: jax.Array
 
 
-def flat_inputs(obs: Observation) -> tuple[jax.Array, jax.Array]:
-    """(E, A, F, B) scans and (E, A, 4) state -> network batch (E*A, ...)."""
+def flat_inputs(obs: Observation, stall: bool = False) -> tuple[jax.Array, jax.Array]:
+    """(E, A, F, B) scans and the (E, A, 4) state [goal distance, heading, v, w] -> network batch
+    (E*A, ...); ``stall`` appends ``obs.stall`` as a fifth state entry (``networks.state_dim``)."""
     f, b = obs.scans.shape[-2:]
     scans = obs.scans.reshape(-1, f, b)
-    state = jnp.concatenate([obs.goal, obs.vel], -1).reshape(-1, 4)
-    return scans, state
+    parts = [obs.goal, obs.vel] + ([obs.stall[..., None]] if stall else [])
+    state = jnp.concatenate(parts, -1)
+    return scans, state.reshape(-1, state.shape[-1])
 
 
 def gaussian_logp(x: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.Array:
@@ -252,11 +255,13 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
                          f"ppo.minibatches = {ppo.minibatches}")
     F, B = cfg_env.lidar.frames, cfg_env.lidar.beam_count
     apply_fn = net.apply
+    S = state_dim(net)
+    stall = S == 5
 
     def init(key, params=None, opt_state=None) -> RunnerState:
         k_net, k_env, k_run = jax.random.split(key, 3)
         if params is None:
-            params = net.init(k_net, jnp.zeros((1, F, B)), jnp.zeros((1, 4)))
+            params = net.init(k_net, jnp.zeros((1, F, B)), jnp.zeros((1, S)))
         if opt_state is None:
             opt_state = tx.init(params)
         env_state, obs = env.batch_reset(k_env, num_envs)
@@ -273,7 +278,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
         def step(carry, _):
             env_state, obs, key, ep_ret, stats = carry
             key, k_act, k_env = jax.random.split(key, 3)
-            scans, st = flat_inputs(obs)
+            scans, st = flat_inputs(obs, stall)
             mean, log_std, value = apply_fn(params, scans, st)
             action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
             logp = gaussian_logp(action, mean, log_std)
@@ -281,7 +286,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
             trunc = (info["truncated"] & ~info["terminated"]).reshape(N)
 
             def final_value(_):
-                fs, fst = flat_inputs(info["final_obs"])
+                fs, fst = flat_inputs(info["final_obs"], stall)
                 return apply_fn(params, fs, fst)[2]
 
             v_final = jax.lax.cond(jnp.any(trunc), final_value, lambda _: jnp.zeros((N,)), None)
@@ -313,7 +318,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
                                     "ep_steps_sum", "trial_success", "trial_end")}
         carry = (runner.env_state, runner.obs, runner.key, runner.ep_return, stats0)
         (env_state, obs, key, ep_ret, stats), traj = jax.lax.scan(step, carry, None, length=T)
-        scans, st = flat_inputs(obs)
+        scans, st = flat_inputs(obs, stall)
         last_value = apply_fn(params, scans, st)[2]
         return env_state, obs, key, ep_ret, stats, traj, last_value
 

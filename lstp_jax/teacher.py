@@ -21,6 +21,7 @@ import numpy as np
 
 from .config import Config
 from .expert import ExpertConfig, plan_fields, sample_scenes
+from .networks import state_dim
 from .ppo import Teacher
 
 
@@ -42,7 +43,7 @@ class TeacherBuffer:
         lid = env_config.lidar
         self.size = int(size)
         self.scans = np.zeros((self.size, lid.frames, lid.beam_count), np.float32)
-        self.state = np.zeros((self.size, 4), np.float32)
+        self.state = np.zeros((self.size, state_dim(net)), np.float32)
         self.label = np.zeros((self.size, 2), np.float32)
         self.weight = np.zeros((self.size,), np.float32)
         self.filled = 0  # valid samples

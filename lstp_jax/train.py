@@ -148,6 +148,12 @@ class TrainConfig:
     (SPEC §7, the paper); ``log``, a log scale from the body's edge, ~6x the resolution of the last
     centimetres of clearance (a departure from the paper, attempt 32). Carried by the checkpoint's
     network kwargs to evaluation, PyBullet and export"""
+    stall_input: bool = False
+    """give the network a fifth state input: the seconds since its goal distance last fell 0.1 m
+    (``lidar.stall_progress``) below its best, restarted at every restore, re-spawn and new goal
+    (``Observation.stall``, / 10 s clipped to 1; not in the paper). A reactive policy that stops in
+    front of an obstacle sees the same scan every step; this input changes while it stays there.
+    Carried by the checkpoint's network kwargs to evaluation"""
     num_obstacles: int = -1
     """override the preset's obstacle count (-1: the preset's)"""
     seed: int = 0
@@ -322,6 +328,7 @@ class TrainConfig:
                                updates=self.dagger_updates, control_hz=self.control_hz,
                                max_steps=self.max_steps, rollout_steps=min(400, self.max_steps), seed=self.seed,
                                frame_stride=self.frame_stride, range_encoding=self.range_encoding,
+                               stall_input=self.stall_input,
                                overwrite=True, no_progress=not self.progress)
 
     def env_config(self, stage: str) -> Config:
@@ -346,7 +353,7 @@ class TrainConfig:
         return self.num_envs if preset(stage).world.num_agents == 1 else self.num_envs_multi
 
     def net_kwargs(self, stage: str) -> dict:
-        kw = network_kwargs(self.env_config(stage), self.range_encoding)
+        kw = network_kwargs(self.env_config(stage), self.range_encoding, self.stall_input)
         if self.policy != "cnn":
             kw["hidden"] = self.net_hidden
         return kw

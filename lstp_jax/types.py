@@ -54,3 +54,5 @@ class Observation:
     scans: jax.Array  # (A, F, B) frame stack, oldest first, metres in [0, max_range]
     goal: jax.Array  # (A, 2) [distance clipped to (0, goal_clip], signed heading (-pi, pi]]
     vel: jax.Array  # (A, 2) measured [v, w]
+    stall: jax.Array  # (A,) s since the goal distance last fell ``lidar.stall_progress`` below its best
+    # (0 at every fresh start, restore and new goal; not in the paper: an input only where a network asks)

@@ -184,6 +184,9 @@ def make_bullet_actor(policy: PolicySpec, cfg: Config) -> Callable:
 
         return BlindActor(act_orca)
     net = policy.net
+    if getattr(net, "stall_input", False):
+        raise ValueError(f"{policy.label}: its network reads the stall clock (trained with --stall-input), which "
+                         f"pybullet_check does not compute yet; evaluate it with python -m lstp_jax.evaluate")
     params = jax.device_put(policy.params)
 
     @jax.jit

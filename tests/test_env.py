@@ -456,3 +456,43 @@ def test_hit_fields_do_not_change_the_step():
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
         np.testing.assert_allclose(np.asarray(r1), np.asarray(r2), atol=1e-5)
     assert any_hit
+
+
+def test_stall_clock_runs_while_stopped_and_restarts_on_progress_and_restore():
+    """``Observation.stall``: dt per step while the robot makes no progress toward its goal, held
+    at 0 while it closes in by lidar.stall_progress at a time, and 0 again after a restore."""
+    cfg = preset("single-5").without_noise().override(replay={"buffer_len": 20})
+    dt = cfg.robot.dt
+    env = NavEnv(cfg, wall_scene(cfg, [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [3.5, 0.0]}]))
+    step = jax.jit(env.step_command)
+    state, obs = env.reset(jax.random.PRNGKey(0))
+    assert float(obs.stall[0]) == 0.0
+    stop = jnp.zeros((1, 2))
+    for i in range(30):  # standing still: the clock counts every step
+        state, obs, *_ = step(jax.random.PRNGKey(i), state, stop)
+        assert float(obs.stall[0]) == pytest.approx((i + 1) * dt, rel=1e-6)
+    # driving at the goal (through the cube's face): within stall_progress / (v dt) steps of every restart
+    longest, restarts, restored = 0.0, 0, False
+    for i in range(300):
+        state, obs, r, done, info = step(jax.random.PRNGKey(100 + i), state, jnp.array([[0.5, 0.0]]))
+        if bool(info["restored"][0]):
+            restored = True
+            assert float(obs.stall[0]) == 0.0  # a restore restarts the clock
+            break
+        restarts += float(obs.stall[0]) == 0.0
+        if restarts:  # from the first restart on: 0.1 m at 0.5 m/s takes 0.2 s
+            longest = max(longest, float(obs.stall[0]))
+    assert restored, "the robot never reached the cube"
+    assert restarts >= 5 and 0.2 - 2 * dt <= longest <= 0.2 + dt
+    # eval mode: a finished agent's clock stops
+    ecfg = cfg.eval_mode()
+    eenv = NavEnv(ecfg, wall_scene(ecfg, [{"x": 0.0, "y": 0.0, "yaw": 0.0, "goal": [3.5, 0.0]}]))
+    estep = jax.jit(eenv.step_command)
+    s, o = eenv.reset(jax.random.PRNGKey(0))
+    for i in range(300):
+        s, o, r, done, info = estep(jax.random.PRNGKey(i), s, jnp.array([[0.5, 0.0]]))
+        if not bool(s.active[0]):
+            break
+    frozen = float(o.stall[0])
+    s, o, *_ = estep(jax.random.PRNGKey(999), s, jnp.array([[0.5, 0.0]]))
+    assert float(o.stall[0]) == frozen

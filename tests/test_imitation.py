@@ -264,3 +264,21 @@ def test_train_dagger_multi_episodes_reaches_the_imitation_config():
     assert plain.multi_stage is None and plain.expert.robots == "ignore"  # the recipe's clone is unchanged
     with pytest.raises(ValueError, match="--dagger-multi-episodes"):
         dataclasses.replace(tc, stages=("single-5", "single-30"), preset="single-5").validate()
+
+
+def test_stall_input_clone_records_and_reads_five_state_entries(tmp_path):
+    """The warm start of a ``--stall-input`` run: its DAgger data carry the stall clock as the fifth
+    state entry (seconds, >= 0, and > 0 somewhere) and the clone's checkpoint network reads five."""
+    cfg = im.ImitationConfig(out=str(tmp_path / "bc"), **{**SMALL, "iterations": 1, "updates": 5}, stall_input=True)
+    im.imitate(cfg)
+    lp = ckpt_mod.load(tmp_path / "bc")
+    assert lp.net_kwargs.get("stall_input") is True
+    assert np.shape(lp.params["params"]["state_enc"]["kernel"])[0] == 5
+    net = make_network(cfg.policy, **cfg.net_kwargs())
+    env_cfg = cfg.env_config(cfg.stages[0])
+    collect = im.make_collector(cfg, net, env_cfg)
+    scenes = ex.sample_scenes(env_cfg, jax.random.PRNGKey(3), 2)
+    fields = ex.plan_fields(scenes, env_cfg, cfg.expert)
+    rec = collect(lp.params, scenes, fields, 0.0, jax.random.PRNGKey(4))
+    st = np.asarray(rec["state"])
+    assert st.shape[-1] == 5 and (st[..., 4] >= 0).all() and (st[..., 4] > 0).any()

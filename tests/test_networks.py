@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import math
 
+import flax
 import flax.linen as nn
+import flax.traverse_util
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -359,3 +361,43 @@ def test_compute_dtype_auto_follows_the_cpu(monkeypatch, tmp_path):
         monkeypatch.setattr(builtins, "open", lambda p, *a, **k: real_open(fake if p == "/proc/cpuinfo" else p, *a, **k))
         assert networks.resolve_compute_dtype("auto") == want, flags
         monkeypatch.setattr(builtins, "open", real_open)
+
+
+@pytest.mark.parametrize("name", ["lstp", "cnn"])
+def test_stall_input_is_one_more_state_entry_read_as_min_of_stall_over_scale_and_one(nets, inputs, name):
+    """A ``stall_input`` network has one more input row in the layer that reads the state and
+    nothing else new: with that row zero it is the plain network whatever the stall; with it
+    non-zero, stalls of 10 s and 60 s read alike (clipped at ``stall_scale``) and 0 s differs.
+    A state of the wrong width is refused with a message that names the widths."""
+    net0, params0, apply0 = nets[name]
+    scans, state = inputs
+    net = make_network(name, stall_input=True)
+    want = jax.tree_util.tree_map(np.shape, init_params(net, jax.random.key(0)))
+    flat0 = flax.traverse_util.flatten_dict(params0)
+    flat_want = flax.traverse_util.flatten_dict(want)
+    grown = [k for k in flat0 if tuple(np.shape(flat0[k])) != tuple(flat_want[k])]
+    assert set(flat0) == set(flat_want) and len(grown) == 1 and flat_want[grown[0]][0] == np.shape(flat0[grown[0]])[0] + 1
+    k = grown[0]
+
+    def with_row(row):
+        f = dict(flat0)
+        f[k] = np.concatenate([np.asarray(flat0[k]), row[None]], 0)
+        return flax.traverse_util.unflatten_dict(f)
+
+    apply = jax.jit(net.apply)
+    ref = apply0(params0, scans, state)
+    stall = lambda s: np.concatenate([state, np.full((len(state), 1), s, np.float32)], 1)  # noqa: E731
+    p_zero = with_row(np.zeros(np.shape(flat0[k])[1], np.float32))
+    for s in (0.0, 7.0, 60.0):
+        for a, b in zip(apply(p_zero, scans, stall(s)), ref):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+    p_row = with_row(np.random.default_rng(1).normal(0, 1, np.shape(flat0[k])[1]).astype(np.float32))
+    m10, m60, m0 = (np.asarray(apply(p_row, scans, stall(s))[0]) for s in (10.0, 60.0, 0.0))
+    np.testing.assert_allclose(m10, m60, atol=1e-6)
+    assert np.abs(m0 - m10).max() > 1e-3
+    with pytest.raises(ValueError, match="state has 4 entries per sample; this network reads 5"):
+        net.apply(p_row, scans, state)
+    with pytest.raises(ValueError, match="state has 5 entries per sample; this network reads 4"):
+        net0.apply(params0, scans, stall(1.0))
+    assert network_kwargs(preset("single-30"), stall_input=True)["stall_input"] is True
+    assert "stall_input" not in network_kwargs(preset("single-30"))

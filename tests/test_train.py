@@ -411,3 +411,26 @@ def test_ablation_rows_change_one_setting_each(monkeypatch, capsys):
     assert doc["rows"][1]["dSR_points"] == pytest.approx(-15.0) and doc["rows"][0]["dSR_points"] == 0
     assert 38.0 < doc["rows"][1]["SR_lo"] < 45.0 < doc["rows"][1]["SR_hi"] < 52.0  # Wilson, 90 of 200
     assert "| paper-reward |" in ab.markdown(doc) and "-15.0" in ab.markdown(doc)
+
+
+def test_stall_input_trains_evaluates_and_is_refused_where_it_is_not_computed(tmp_path):
+    """``--stall-input``: the run's network reads five state entries, the checkpoint records it, the
+    DAgger warm start's network gets it, evaluation rebuilds and runs it; export and PyBullet, which
+    do not compute the stall clock, refuse it by name."""
+    from lstp_jax.evaluate import evaluate_policy
+    run = train(TrainConfig(**TINY, total_steps=32, stall_input=True, out=str(tmp_path / "stall")))
+    lp = checkpoint.load(run)
+    assert lp.net_kwargs.get("stall_input") is True
+    assert np.shape(lp.params["params"]["state_enc"]["kernel"])[0] == 5
+    assert TrainConfig(stall_input=True).imitation_config("unused").net_kwargs()["stall_input"] is True
+    assert "stall_input" not in TrainConfig().net_kwargs("single-30")
+    r = evaluate_policy(str(run), "table1", 2, 3, with_records=False)
+    assert r["trials"] == 2 and r["SR"] + r["CR"] + r["TR"] == pytest.approx(100.0)
+    from export import export_policy
+    with pytest.raises(ValueError, match="stall clock"):
+        export_policy(lp.policy, lp.params, lp.config, tmp_path / "exp", net_kwargs=lp.net_kwargs)
+    pytest.importorskip("pybullet")
+    from lstp_jax.policies import resolve_policy
+    from pybullet_check.eval import make_bullet_actor
+    with pytest.raises(ValueError, match="stall clock"):
+        make_bullet_actor(resolve_policy(str(run)), lp.config)
