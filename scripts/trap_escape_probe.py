@@ -63,7 +63,6 @@ def make_probe_actor(net, cfg, mode: str, after_s: float, bearing_deg: float, ho
 
     from lstp_jax.dynamics import command_from_action
     from lstp_jax.ppo import flat_inputs
-    from lstp_jax.types import Observation
     rb = cfg.robot
     offsets = jnp.deg2rad(jnp.array([bearing_deg, -bearing_deg, bearing_deg / 2, -bearing_deg / 2], jnp.float32))
 
@@ -77,8 +76,7 @@ def make_probe_actor(net, cfg, mode: str, after_s: float, bearing_deg: float, ho
             on = late & (jnp.mod(since, 2 * hold_s) < hold_s)
             off = jnp.where(on, offsets[block % 4], 0.0)[:, None]
             ang = obs.goal[..., 1] + off
-            obs = Observation(scans=obs.scans, goal=obs.goal.at[..., 1].set(jnp.arctan2(jnp.sin(ang), jnp.cos(ang))),
-                              vel=obs.vel)
+            obs = obs.replace(goal=obs.goal.at[..., 1].set(jnp.arctan2(jnp.sin(ang), jnp.cos(ang))))
         scans, st = flat_inputs(obs)
         mean, log_std, _ = net.apply(params, scans, st)
         mean = mean.reshape(e, a, 2)
