@@ -75,6 +75,8 @@ def test_frame_stride_reaches_the_clone_and_the_evaluation():
         TrainConfig(frame_stride=0).validate()
     with pytest.raises(ValueError, match="lidar.frame_stride"):
         preset("single-30").override(lidar={"frame_stride": 0})
+    with pytest.raises(ValueError, match="lidar.stall_progress"):
+        preset("single-30").override(lidar={"stall_progress": 0.0})
 
 
 def test_range_encoding_reaches_the_clone_and_the_checkpoint_network():
