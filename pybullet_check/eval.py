@@ -169,6 +169,20 @@ class BlindActor:
         return self.act(*args)
 
 
+@dataclasses.dataclass(frozen=True)
+class StallActor:
+    """The actor of a network trained with ``--stall-input``: ``run_bullet_episode`` passes it a
+    ninth argument, each robot's stall clock in seconds, kept as the surrogate keeps it
+    (``lstp_jax.env``: restarted whenever the goal distance falls ``lidar.stall_progress`` below
+    its value at the last restart, stopped once the robot's trial has ended)."""
+
+    act: Callable
+    reads_stall: ClassVar[bool] = True
+
+    def __call__(self, *args):
+        return self.act(*args)
+
+
 def make_bullet_actor(policy: PolicySpec, cfg: Config) -> Callable:
     """``act(frames (A,F,B), vel (A,2), pos, yaw, vxy, goal, active, obstacles) -> cmd (A, 2)``
     physical (v, w), jitted; the goal features are ``lstp_jax.sensor.goal_features`` of (pos, yaw).
@@ -184,10 +198,15 @@ def make_bullet_actor(policy: PolicySpec, cfg: Config) -> Callable:
 
         return BlindActor(act_orca)
     net = policy.net
-    if getattr(net, "stall_input", False):
-        raise ValueError(f"{policy.label}: its network reads the stall clock (trained with --stall-input), which "
-                         f"pybullet_check does not compute yet; evaluate it with python -m lstp_jax.evaluate")
     params = jax.device_put(policy.params)
+    if getattr(net, "stall_input", False):
+        @jax.jit
+        def act_stall(frames, vel, pos, yaw, vxy, goal, active, obstacles, stall):
+            state = jnp.concatenate([sensor.goal_features(pos, yaw, goal, gclip), vel, stall[:, None]], -1)
+            mean, _, _ = net.apply(params, frames, state)
+            return command_from_action(mean, rb.v_max, rb.w_max)
+
+        return StallActor(act_stall)
 
     @jax.jit
     def act_net(frames, vel, pos, yaw, vxy, goal, active, obstacles):
@@ -321,9 +340,14 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
         hits = _no_bullet_hits(a)
         path = [pos.copy()] if record else None
         z_prev = z
+        reads_stall = getattr(actor, "reads_stall", False)
+        best = np.linalg.norm(goal - pos, axis=-1)  # the stall clock (StallActor), as lstp_jax.env keeps it
+        stall = np.zeros(a, np.int32)
         for t in range(t_max):
             stack = f32(sensor.stack_of(frames, lid.frame_stride))
-            cmd = np.asarray(actor(stack, f32(vel), f32(pos), f32(yaw), f32(vxy), goal32, active, obstacles), np.float64)
+            extra = (f32(stall * rb.dt),) if reads_stall else ()
+            cmd = np.asarray(actor(stack, f32(vel), f32(pos), f32(yaw), f32(vxy), goal32, active, obstacles, *extra),
+                             np.float64)
             cmd = np.where(active[:, None], cmd, 0.0)
             world.step(cmd)
             pos, yaw = world.poses()
@@ -339,6 +363,9 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
                 for k in hits:
                     hits[k] = np.where(hit, h[k], hits[k])
             dist = np.linalg.norm(goal - pos, axis=-1)
+            restart = dist < best - lid.stall_progress
+            best = np.where(restart, dist, best)
+            stall = np.where(restart, 0, stall + active.astype(np.int32))
             arr = active & (dist < rw.arrival_radius) & ~hit
             steps = steps + active.astype(np.int32)
             collided |= hit

@@ -563,3 +563,41 @@ def test_bullet_episode_spaced_frame_stack():
     assert np.abs(np.diff(newest, axis=0)).max() > 0.1  # the scans change from step to step
     for t in range(len(got)):
         np.testing.assert_array_equal(got[t], newest[[max(0, t - j) for j in (12, 9, 6, 3, 0)]])
+
+
+def test_stall_clock_in_pybullet_matches_the_surrogate():
+    """``StallActor``: the clock ``run_bullet_episode`` passes counts dt per step while a robot stands
+    and restarts as it closes in, step by step as the surrogate's ``Observation.stall`` for the same
+    commands (stand 20 steps, then drive at the goal)."""
+    import jax
+    import jax.numpy as jnp
+
+    from lstp_jax.env import NavEnv
+    from pybullet_check.eval import StallActor, run_bullet_episode
+    cfg = preset("single-5").without_noise().eval_mode()
+    scene = scene_from_dict({"arena": [8, 8], "obstacles": [],
+                             "agents": [{"x": -2.0, "y": 0.0, "yaw": 0.0, "goal": [2.0, 0.0]}]}, cfg)
+    plan = lambda t: np.array([[0.0, 0.0]]) if t < 20 else np.array([[0.6, 0.0]])  # noqa: E731
+    seen = []
+
+    def act(frames, vel, pos, yaw, vxy, goal, active, obstacles, stall):
+        seen.append(float(stall[0]))
+        return plan(len(seen) - 1)
+
+    run_bullet_episode(scene, cfg, StallActor(act), np.random.default_rng(0), max_steps=80)
+    env = NavEnv(cfg, scene)
+    step = jax.jit(env.step_command)
+    state, obs = env.reset(jax.random.PRNGKey(0))
+    ref = []
+    for t in range(80):
+        ref.append(float(obs.stall[0]))
+        state, obs, *_ = step(jax.random.PRNGKey(t), state, jnp.asarray(plan(t), jnp.float32))
+    dt = cfg.robot.dt
+    np.testing.assert_allclose(seen[:21], np.arange(21) * dt, atol=1e-6)  # standing: dt per step
+    assert min(seen[40:]) == 0.0 and max(seen[40:]) < 0.25  # driving at 0.6 m/s: a restart every 0.1 m, 0.17 s
+    # the restarts: the first at the same step, then one every 0.1 m; PyBullet's robot runs a few
+    # per cent faster than the surrogate's (docs/fidelity.md), so its period may be a step shorter
+    r_pb = [t for t in range(1, len(seen)) if seen[t] == 0.0]
+    r_ref = [t for t in range(1, len(ref)) if ref[t] == 0.0]
+    assert len(r_pb) >= 4 and len(r_ref) >= 4 and abs(r_pb[0] - r_ref[0]) <= 1, (seen, ref)
+    assert abs(np.diff(r_pb).mean() - np.diff(r_ref).mean()) <= 1.0, (r_pb, r_ref)

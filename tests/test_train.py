@@ -415,8 +415,8 @@ def test_ablation_rows_change_one_setting_each(monkeypatch, capsys):
 
 def test_stall_input_trains_evaluates_and_is_refused_where_it_is_not_computed(tmp_path):
     """``--stall-input``: the run's network reads five state entries, the checkpoint records it, the
-    DAgger warm start's network gets it, evaluation rebuilds and runs it; export and PyBullet, which
-    do not compute the stall clock, refuse it by name."""
+    DAgger warm start's network gets it, evaluation and PyBullet rebuild and run it; export, whose
+    numpy runtime does not compute the stall clock, refuses it by name."""
     from lstp_jax.evaluate import evaluate_policy
     run = train(TrainConfig(**TINY, total_steps=32, stall_input=True, out=str(tmp_path / "stall")))
     lp = checkpoint.load(run)
@@ -431,6 +431,14 @@ def test_stall_input_trains_evaluates_and_is_refused_where_it_is_not_computed(tm
         export_policy(lp.policy, lp.params, lp.config, tmp_path / "exp", net_kwargs=lp.net_kwargs)
     pytest.importorskip("pybullet")
     from lstp_jax.policies import resolve_policy
-    from pybullet_check.eval import make_bullet_actor
-    with pytest.raises(ValueError, match="stall clock"):
-        make_bullet_actor(resolve_policy(str(run)), lp.config)
+    from pybullet_check.eval import StallActor, make_bullet_actor
+    actor = make_bullet_actor(resolve_policy(str(run)), lp.config)
+    assert isinstance(actor, StallActor)
+    f, b = lp.config.lidar.frames, lp.config.lidar.beam_count
+    z2 = np.zeros((1, 2), np.float32)
+    from lstp_jax.types import Obstacles
+    obs = Obstacles(shape=np.zeros(1, np.int32), pos=np.zeros((1, 2), np.float32), yaw=np.zeros(1, np.float32),
+                    half=np.zeros((1, 2), np.float32), radius=np.zeros(1, np.float32), valid=np.zeros(1, bool))
+    cmd = actor(np.full((1, f, b), 4.0, np.float32), z2, z2, np.zeros(1, np.float32), z2,
+                np.ones((1, 2), np.float32), np.ones(1, bool), obs, np.array([3.0], np.float32))
+    assert np.shape(cmd) == (1, 2) and np.all(np.isfinite(np.asarray(cmd)))
