@@ -72,9 +72,6 @@ def export_policy(policy_name: str, params: Any, env_config: Any, out_dir: str |
     net_kwargs = dict(net_kwargs or {})
     lid = env_config.lidar
     net = make_network(policy_name, **net_kwargs)
-    if getattr(net, "stall_input", False):
-        raise ValueError("the network reads the stall clock (trained with --stall-input), which the numpy runtime "
-                         "does not compute yet; export a policy trained without it")
     flat = flatten_params(params)
     want = flatten_params(jax.eval_shape(lambda: init_params(net, jax.random.key(0), lid.frames,
                                                             lid.beam_count)), convert=False)
@@ -98,6 +95,7 @@ def export_policy(policy_name: str, params: Any, env_config: Any, out_dir: str |
         "layers": layers,
         "lidar": {"beam_count": int(lid.beam_count), "fov": float(lid.fov), "max_range": float(lid.max_range),
                   "frames": int(lid.frames), "frame_stride": int(lid.frame_stride),
+                  "stall_progress": float(lid.stall_progress),
                   "beam_angles": "beam i at -fov/2 + i*fov/(beam_count-1) from the heading, "
                                  "counter-clockwise (beam 0 on the right); frames oldest first, "
                                  "frame_stride control steps apart"},
@@ -108,9 +106,13 @@ def export_policy(policy_name: str, params: Any, env_config: Any, out_dir: str |
                           "goal_heading": float(net.heading_scale), "v": float(net.v_max),
                           "w": float(net.w_max),
                           "range_encoding": str(net.range_encoding), "range_floor": float(net.range_floor),
+                          "stall_input": bool(getattr(net, "stall_input", False)),
+                          "stall_scale": float(getattr(net, "stall_scale", 10.0)),
                           "rule": "scans / max_range (range_encoding linear) or min(1, log(max(d, range_floor) / "
                                   "range_floor) / log(max_range / range_floor)) (log); "
-                                  "[d, psi, v, w] / [goal_distance, goal_heading, v, w]"},
+                                  "[d, psi, v, w] / [goal_distance, goal_heading, v, w]; with stall_input a fifth "
+                                  "entry min(1, stall / stall_scale), stall the seconds since the goal distance "
+                                  "last fell lidar.stall_progress below its value at the last restart"},
         "inputs": {"frames": [int(lid.frames), int(lid.beam_count)], "goal": "[distance, heading]",
                    "vel": "[v, w] measured"},
         "control_dt": float(env_config.robot.dt),

@@ -56,7 +56,7 @@ from typing import Callable
 
 import numpy as np
 
-from export.runtime import Navigator, Policy, goal_features, scan_to_frame
+from export.runtime import Navigator, Policy, StallClock, goal_features, scan_to_frame
 
 __all__ = ["NavCore", "Decision", "NodeParams", "ensure_rospy_path", "yaw_from_quaternion", "main",
            "DRIVING", "IDLE", "ARRIVED", "STALE_SCAN", "STALE_ODOM", "BAD_SCAN"]
@@ -156,6 +156,7 @@ class NavCore:
         self.idle_zero_count = int(idle_zero_count)
         self.log = log or (lambda level, msg: None)
         self._frames = Navigator(policy)  # the runtime's frame stack (filled by its first frame)
+        self._stall = StallClock(policy.stall_progress, policy.control_dt)  # for --stall-input policies
         self._frame: np.ndarray | None = None
         self._scan_t: float | None = None
         self._scan_error: str | None = None
@@ -195,6 +196,7 @@ class NavCore:
         self.goal = (float(x), float(y))
         self.goal_frame = frame_id
         self._goal_t = float(now)
+        self._stall.reset()
         msg = f"new goal ({x:.2f}, {y:.2f})"
         odom_frame = self._odom.frame_id if self._odom is not None else ""
         if frame_id and odom_frame and frame_id.lstrip("/") != odom_frame.lstrip("/"):
@@ -253,7 +255,8 @@ class NavCore:
         if not act:
             return Decision(0.0, 0.0, DRIVING, False, dist)
         feats = goal_features((o.x, o.y, o.yaw), self.goal, self.policy.goal_clip)
-        v, w = self.policy.act(self.stack, feats, np.array([o.v, o.w], np.float32))
+        extra = {"stall": self._stall.update(dist)} if self.policy.stall_input else {}
+        v, w = self.policy.act(self.stack, feats, np.array([o.v, o.w], np.float32), **extra)
         if self._status != DRIVING:
             self.log("info", f"driving to ({self.goal[0]:.2f}, {self.goal[1]:.2f}), distance {dist:.2f} m")
         self._status = DRIVING

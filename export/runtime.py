@@ -133,8 +133,19 @@ class Policy:
         else:
             raise ValueError(f"policy.json: normalisation.range_encoding = {self.range_encoding!r} is unknown; "
                              f"allowed: linear, log")
+        # the stall clock (a network trained with --stall-input; older exports: none): a fifth state
+        # entry, min(stall / stall_scale, 1), computed here; its kernel row is read unscaled
+        self.stall_input = bool(norm.get("stall_input", False))
+        self.stall_scale = float(norm.get("stall_scale", 10.0))
+        self.stall_progress = float(lid.get("stall_progress", 0.1))
+        self.control_dt = float(spec.get("control_dt", 1.0 / 15.0))
+        if self.stall_input and not all(math.isfinite(v) and v > 0 for v in
+                                        (self.stall_scale, self.stall_progress, self.control_dt)):
+            raise ValueError(f"policy.json: normalisation.stall_scale = {self.stall_scale}, lidar.stall_progress = "
+                             f"{self.stall_progress} and control_dt = {self.control_dt} must be finite numbers > 0")
         self._state_scale = np.array([1.0 / float(norm["goal_distance"]), 1.0 / float(norm["goal_heading"]),
-                                      1.0 / float(norm["v"]), 1.0 / float(norm["w"])], np.float64)
+                                      1.0 / float(norm["v"]), 1.0 / float(norm["w"])]
+                                     + ([1.0] if self.stall_input else []), np.float64)
         if self.policy in ("lstp", "gru", "linear"):
             self._build_lstp(w, spec["layers"])
             self._forward = self._forward_lstp
@@ -369,7 +380,7 @@ class Policy:
         return mean
 
     # -- public API --------------------------------------------------------------------------
-    def _prepare(self, frames, goal, vel):
+    def _prepare(self, frames, goal, vel, stall=None):
         frames = self._encode(clean_ranges(frames, self.max_range))
         single = frames.ndim == 2
         if single:
@@ -387,9 +398,20 @@ class Policy:
             if not np.isfinite(x).all():
                 raise ValueError(f"{name} has non-finite values ({x.tolist() if x.size <= 8 else 'batch'}); "
                                  f"pass the measured values")
-        state = np.empty((B, 4), np.float32)
+        if self.stall_input and stall is None:
+            raise ValueError("this policy reads the stall clock (trained with --stall-input): pass stall=, the "
+                             "seconds since the goal distance last fell lidar.stall_progress below its best "
+                             "(StallClock, or Navigator, keeps it)")
+        if not self.stall_input and stall is not None:
+            raise ValueError("this policy has no stall input (trained without --stall-input): leave stall out")
+        state = np.empty((B, 5 if self.stall_input else 4), np.float32)
         state[:, :2] = goal
-        np.multiply(vel, self._vel_in, out=state[:, 2:])
+        np.multiply(vel, self._vel_in, out=state[:, 2:4])
+        if self.stall_input:
+            s = np.asarray(stall, np.float32).reshape(-1)
+            if s.shape not in ((1,), (B,)) or not np.isfinite(s).all():
+                raise ValueError(f"stall must be a finite number of seconds per frame stack ({B}); got {stall!r}")
+            state[:, 4] = np.minimum(np.maximum(s, np.float32(0.0)) / np.float32(self.stall_scale), np.float32(1.0))
         if single:  # unbatched arrays: numpy's matrix-vector paths are cheaper at batch 1
             return frames[0], state[0], True
         return frames, state, False
@@ -401,13 +423,14 @@ class Policy:
         x = np.log(np.maximum(frames, self._log_floor) / self._log_floor) * self._log_scale
         return np.minimum(x, np.float32(1.0))
 
-    def action_mean(self, frames, goal, vel) -> np.ndarray:
+    def action_mean(self, frames, goal, vel, stall=None) -> np.ndarray:
         """The Gaussian mean a (B, 2) (or (2,)) before the tanh mapping."""
-        frames, state, single = self._prepare(frames, goal, vel)
+        frames, state, single = self._prepare(frames, goal, vel, stall)
         return self._forward(frames, state)
 
-    def act(self, frames, goal, vel):
-        """Deterministic command (v, w) for frame stack(s), goal [d, psi] and measured [v, w].
+    def act(self, frames, goal, vel, stall=None):
+        """Deterministic command (v, w) for frame stack(s), goal [d, psi] and measured [v, w]
+        (and, for a policy trained with ``--stall-input``, ``stall``: seconds, ``StallClock``).
 
         frames: (F, N) or (B, F, N) metres, oldest frame first; beams without a return (NaN,
         +-inf, negative) count as ``max_range`` and the rest are clipped to [0, max_range]
@@ -416,7 +439,7 @@ class Policy:
         Returns floats for a single input, (B,) arrays for a batch; a non-finite goal or vel
         raises ValueError.
         """
-        frames, state, single = self._prepare(frames, goal, vel)
+        frames, state, single = self._prepare(frames, goal, vel, stall)
         t = np.tanh(self._forward(frames, state))
         v = (t[..., 0] + np.float32(1.0)) * self._v_out
         w = t[..., 1] * self._w_out
@@ -493,6 +516,28 @@ def goal_features(pose: Sequence[float], goal: Sequence[float], goal_clip: float
     return np.array([d, psi], np.float32)
 
 
+class StallClock:
+    """The stall clock of ``lstp_jax.env`` (``Observation.stall``) for one robot: ``update(dist)``
+    once per control step with the current goal distance returns the seconds since the distance
+    last fell ``progress`` metres below its value at the last restart; ``reset()`` at a new goal
+    (the first ``update`` after it restarts the clock at 0)."""
+
+    def __init__(self, progress: float, dt: float):
+        self.progress, self.dt = float(progress), float(dt)
+        self.reset()
+
+    def reset(self) -> None:
+        self._best, self._steps = None, 0
+
+    def update(self, dist: float) -> float:
+        d = float(dist)
+        if self._best is None or d < self._best - self.progress:
+            self._best, self._steps = d, 0
+        else:
+            self._steps += 1
+        return self._steps * self.dt
+
+
 class Navigator:
     """Keeps the frame stack (every ``frame_stride``-th of the last pushed frames) and turns odometry + a goal
     into policy inputs.
@@ -508,10 +553,13 @@ class Navigator:
         # the scan history the stack is taken from: (frames - 1) * frame_stride + 1 frames, oldest first
         self._history = np.zeros(((policy.frames - 1) * policy.frame_stride + 1, policy.beams), np.float32)
         self._empty = True
+        self.clock = StallClock(policy.stall_progress, policy.control_dt)  # read by --stall-input policies
+        self._goal = None
 
     def reset(self) -> None:
-        """Forget the frame stack (call at the start of every new run)."""
+        """Forget the frame stack and the stall clock (call at the start of every new run)."""
         self._empty = True
+        self.clock.reset()
 
     @property
     def stack(self) -> np.ndarray:
@@ -536,7 +584,15 @@ class Navigator:
 
     def step(self, frame, pose, goal, vel) -> tuple[float, float]:
         stack = self.push(frame)
-        return self.policy.act(stack, self.goal_features(pose, goal), np.asarray(vel, np.float32))
+        feats = self.goal_features(pose, goal)
+        if not self.policy.stall_input:
+            return self.policy.act(stack, feats, np.asarray(vel, np.float32))
+        g = tuple(float(x) for x in np.asarray(goal, np.float64).reshape(-1)[:2])
+        if g != self._goal:  # a new goal restarts the clock
+            self._goal = g
+            self.clock.reset()
+        stall = self.clock.update(math.hypot(g[0] - float(pose[0]), g[1] - float(pose[1])))
+        return self.policy.act(stack, feats, np.asarray(vel, np.float32), stall=stall)
 
     def step_scan(self, ranges, angle_min: float, angle_increment: float, range_min: float,
                   range_max: float, pose, goal, vel, angle_offset: float = 0.0) -> tuple[float, float]:

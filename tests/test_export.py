@@ -10,6 +10,7 @@ import types
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -477,3 +478,67 @@ def test_cli_real_checkpoint(tmp_path, capsys):
     capsys.readouterr()
     assert main([str(tmp_path / "nothing"), "--out", str(out)]) == 2
     assert "cannot load checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["lstp", "cnn"])
+def test_runtime_matches_flax_with_the_stall_input(tmp_path, name):
+    """A policy trained with ``--stall-input``: policy.json says so, the numpy runtime reads the
+    fifth state entry as the Flax network does (to 1e-5, stalls below and above ``stall_scale``), asks
+    for it when it is missing and refuses it for a policy without it."""
+    net = make_network(name, stall_input=True)
+    params = _random_params(net, 12)
+    d = export_policy(name, params, CFG, tmp_path / name, {"step": 1, "config_hash": "x"},
+                      net_kwargs={"stall_input": True})
+    spec = json.loads((d / "policy.json").read_text())
+    assert spec["normalisation"]["stall_input"] is True and spec["normalisation"]["stall_scale"] == 10.0
+    assert spec["lidar"]["stall_progress"] == CFG.lidar.stall_progress
+    scans, goal, vel = _inputs(4, b=4)
+    stall = np.array([0.0, 3.5, 9.0, 42.0], np.float32)
+    mean, _, _ = jax.jit(net.apply)(params, scans, np.concatenate([goal, vel, stall[:, None]], 1))
+    pol = Policy.load(d)
+    np.testing.assert_allclose(pol.action_mean(scans, goal, vel, stall=stall), np.asarray(mean), atol=1e-5, rtol=0)
+    v, w = pol.act(scans[1], goal[1], vel[1], stall=3.5)
+    vb, wb = pol.act(scans, goal, vel, stall=stall)
+    assert abs(v - vb[1]) < 1e-5 and abs(w - wb[1]) < 1e-5
+    with pytest.raises(ValueError, match="reads the stall clock"):
+        pol.act(scans, goal, vel)
+    plain = Policy.load(export_policy(name, _random_params(make_network(name), 13), CFG, tmp_path / "plain",
+                                      {"step": 1, "config_hash": "x"}))
+    with pytest.raises(ValueError, match="no stall input"):
+        plain.act(scans, goal, vel, stall=stall)
+
+
+def test_stall_clock_and_navigator_keep_the_surrogates_clock():
+    """``StallClock`` against ``lstp_jax.env``'s ``Observation.stall`` for the same motion (stand, then
+    drive at the goal, single-5 without noise in evaluation mode), and ``Navigator`` restarting it at
+    a new goal."""
+    from export.runtime import StallClock
+    from lstp_jax.env import NavEnv
+    from lstp_jax.scenario import scene_from_dict
+    cfg = preset("single-5").without_noise().eval_mode()
+    scene = scene_from_dict({"arena": [8, 8], "obstacles": [],
+                             "agents": [{"x": -2.0, "y": 0.0, "yaw": 0.0, "goal": [2.0, 0.0]}]}, cfg)
+    env = NavEnv(cfg, scene)
+    step = jax.jit(env.step_command)
+    state, obs = env.reset(jax.random.PRNGKey(0))
+    clock = StallClock(cfg.lidar.stall_progress, cfg.robot.dt)
+    for t in range(120):
+        dist = float(np.linalg.norm(np.asarray(state.goal[0], np.float64) - np.asarray(state.pos[0], np.float64)))
+        assert abs(clock.update(dist) - float(obs.stall[0])) < 1e-6, t
+        cmd = [[0.0, 0.0]] if t < 25 else [[0.7, 0.0]]
+        state, obs, *_ = step(jax.random.PRNGKey(t), state, jnp.asarray(cmd, jnp.float32))
+    nav_seen = []
+
+    class Spy:
+        frames, frame_stride, beams, goal_clip = CFG.lidar.frames, 1, CFG.lidar.beam_count, 4.0
+        stall_input, stall_progress, control_dt = True, 0.1, 0.5
+
+        def act(self, stack, feats, vel, stall=None):
+            nav_seen.append(stall)
+            return 0.0, 0.0
+
+    nav = Navigator(Spy())
+    frame = np.full(CFG.lidar.beam_count, 4.0, np.float32)
+    for goal in ([3.0, 0.0], [3.0, 0.0], [3.0, 0.0], [0.0, 3.0]):
+        nav.step(frame, (0.0, 0.0, 0.0), goal, (0.0, 0.0))
+    assert nav_seen == [0.0, 0.5, 1.0, 0.0]  # standing: dt per step; a new goal restarts it

@@ -21,6 +21,7 @@ import time
 import xmlrpc.client
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -302,3 +303,42 @@ def test_closed_loop_pybullet_reaches_goal(ros_env, policy_dir, tmp_path):
     assert "arrived: goal (2.50, 0.30) reached" in log
     traj = np.array(res["trajectory"])
     assert np.hypot(traj[:, 1], traj[:, 2] - 0.15).min() > 0.5 + 0.18  # went around the cylinder
+
+
+def test_core_keeps_the_stall_clock_for_a_stall_input_policy(tmp_path):
+    """A policy exported from a ``--stall-input`` network: ``NavCore`` passes it the stall clock, one
+    control step (policy.json's ``control_dt``) more per tick while the robot stands, restarted by a
+    new goal, and the command is the runtime's for that clock."""
+    from export import export_policy
+    from lstp_jax.config import preset
+    from lstp_jax.networks import init_params, make_network
+    cfg = preset("single-30").override(robot={"dt": 1.0 / 15.0})
+    net = make_network("lstp", stall_input=True, hidden=16)
+    params = init_params(net, jax.random.key(3))
+    pol = Policy.load(export_policy("lstp", params, cfg, tmp_path / "p", {"step": 1, "config_hash": "x"},
+                                    net_kwargs={"stall_input": True, "hidden": 16}))
+    seen = []
+
+    class Spy(Policy):
+        def act(self, frames, goal, vel, stall=None):
+            seen.append(stall)
+            return super().act(frames, goal, vel, stall=stall)
+
+    spy = Spy(pol.spec, dict(np.load(tmp_path / "p" / "weights.npz")))
+    core = NavCore(spy, arrival_radius=0.1, scan_timeout=0.3, odom_timeout=0.3)
+    geo = dict(angle_min=0.0, angle_increment=2 * math.pi / 360, range_min=0.12, range_max=3.5)
+    scan = _lds(np.random.default_rng(1))
+    core.on_goal(0.0, 2.0, 1.0, "odom")
+    for k in range(4):
+        core.on_scan(0.05 * k, scan, **geo)
+        core.on_odom(0.05 * k, 0.5, -0.2, 0.3, 0.0, 0.0)
+        d = core.tick(0.05 * k)
+    assert seen == pytest.approx([0.0, 1 / 15, 2 / 15, 3 / 15])
+    want = pol.act(core.stack, goal_features((0.5, -0.2, 0.3), (2.0, 1.0), pol.goal_clip), np.zeros(2, np.float32),
+                   stall=3 / 15)
+    np.testing.assert_allclose((d.v, d.w), want, atol=1e-6)
+    core.on_goal(0.3, 1.0, 1.0, "odom")
+    core.on_scan(0.3, scan, **geo)
+    core.on_odom(0.3, 0.5, -0.2, 0.3, 0.0, 0.0)
+    core.tick(0.3)
+    assert seen[-1] == 0.0

@@ -413,10 +413,10 @@ def test_ablation_rows_change_one_setting_each(monkeypatch, capsys):
     assert "| paper-reward |" in ab.markdown(doc) and "-15.0" in ab.markdown(doc)
 
 
-def test_stall_input_trains_evaluates_and_is_refused_where_it_is_not_computed(tmp_path):
+def test_stall_input_trains_evaluates_exports_and_runs_in_pybullet(tmp_path):
     """``--stall-input``: the run's network reads five state entries, the checkpoint records it, the
-    DAgger warm start's network gets it, evaluation and PyBullet rebuild and run it; export, whose
-    numpy runtime does not compute the stall clock, refuses it by name."""
+    DAgger warm start's network gets it, evaluation and PyBullet rebuild and run it, and export
+    writes it into policy.json for the numpy runtime (``test_export`` checks the runtime)."""
     from lstp_jax.evaluate import evaluate_policy
     run = train(TrainConfig(**TINY, total_steps=32, stall_input=True, out=str(tmp_path / "stall")))
     lp = checkpoint.load(run)
@@ -426,9 +426,10 @@ def test_stall_input_trains_evaluates_and_is_refused_where_it_is_not_computed(tm
     assert "stall_input" not in TrainConfig().net_kwargs("single-30")
     r = evaluate_policy(str(run), "table1", 2, 3, with_records=False)
     assert r["trials"] == 2 and r["SR"] + r["CR"] + r["TR"] == pytest.approx(100.0)
+    import json
     from export import export_policy
-    with pytest.raises(ValueError, match="stall clock"):
-        export_policy(lp.policy, lp.params, lp.config, tmp_path / "exp", net_kwargs=lp.net_kwargs)
+    d = export_policy(lp.policy, lp.params, lp.config, tmp_path / "exp", net_kwargs=lp.net_kwargs)
+    assert json.loads((d / "policy.json").read_text())["normalisation"]["stall_input"] is True
     pytest.importorskip("pybullet")
     from lstp_jax.policies import resolve_policy
     from pybullet_check.eval import StallActor, make_bullet_actor
