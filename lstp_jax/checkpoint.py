@@ -41,6 +41,7 @@ check applies.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -347,17 +348,67 @@ def restore_runner(ckpt: Path, target: Any) -> Any:
     """Restore the full runner of a checkpoint into the structure of ``target``."""
     if not (ckpt / "runner").is_dir():
         raise CheckpointError(f"checkpoint {str(ckpt)!r} has no runner/ state to resume from")
-    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), target)
+    shapes = lambda tree: jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), tree)  # noqa: E731
     try:
-        runner = _checkpointer().restore(ckpt.absolute() / "runner", abstract)
+        runner = _checkpointer().restore(ckpt.absolute() / "runner", shapes(target))
     except Exception as e:
-        _quiet_closed_loop()
-        raise CheckpointError(f"checkpoint {str(ckpt)!r}: runner state does not load into this "
-                              f"configuration or code version ({type(e).__name__}: {_short(e)}); its policy "
-                              f"parameters still load (lstp_jax.checkpoint.load, or --init-params to "
-                              f"continue training from them)") from None
+        legacy = _before_stall_clock(target)
+        try:  # a runner saved before the stall clock: restored as it was, then given a fresh clock
+            if legacy is None:
+                raise e
+            old = _checkpointer().restore(ckpt.absolute() / "runner", shapes(legacy))
+        except Exception:
+            _quiet_closed_loop()
+            raise CheckpointError(f"checkpoint {str(ckpt)!r}: runner state does not load into this "
+                                  f"configuration or code version ({type(e).__name__}: {_short(e)}); its policy "
+                                  f"parameters still load (lstp_jax.checkpoint.load, or --init-params to "
+                                  f"continue training from them)") from None
+        _check_sum(ckpt, read_meta(ckpt), "runner_sha256", jax.device_get(old), "runner")
+        return _with_stall_clock(old, target)
     _check_sum(ckpt, read_meta(ckpt), "runner_sha256", jax.device_get(runner), "runner")
     return runner
+
+
+STALL_CLOCK_FIELDS = ("best_dist", "stall")
+"""The ``EnvState`` fields the stall clock added (session 23), beside ``Observation.stall``; a runner
+saved before them resumes with the clock restarted (``best_dist`` = the goal distance, ``stall`` = 0),
+as at a fresh start."""
+
+
+@functools.lru_cache(maxsize=None)
+def _layout_without(name: str, fields: tuple[str, ...]):
+    """A flax struct dataclass with ``fields`` in this order: a state type as it was before a field was added."""
+    from flax import struct
+    return struct.dataclass(type(name, (), {"__annotations__": {k: Any for k in fields}}))
+
+
+def _strip(x: Any, drop: tuple[str, ...], name: str) -> Any:
+    import dataclasses as dc
+    fields = tuple(f.name for f in dc.fields(x) if f.name not in drop)
+    return _layout_without(name, fields)(**{k: getattr(x, k) for k in fields})
+
+
+def _before_stall_clock(target: Any) -> Any:
+    """``target`` (a ``ppo.RunnerState``) in the layout of a run saved before the stall clock (its
+    environment state without ``STALL_CLOCK_FIELDS``, its observation without ``stall``); None if
+    ``target`` has no such state."""
+    es, obs = getattr(target, "env_state", None), getattr(target, "obs", None)
+    if es is None or obs is None or not all(hasattr(es, k) for k in STALL_CLOCK_FIELDS) or not hasattr(obs, "stall"):
+        return None
+    return target.replace(env_state=_strip(es, STALL_CLOCK_FIELDS, "EnvStateBeforeStallClock"),
+                          obs=_strip(obs, ("stall",), "ObservationBeforeStallClock"))
+
+
+def _with_stall_clock(old: Any, target: Any) -> Any:
+    """A runner restored in the layout before the stall clock, in ``target``'s, the clock restarted."""
+    import dataclasses as dc
+    es, obs = old.env_state, old.obs
+    kw = {f.name: getattr(es, f.name) for f in dc.fields(es)}
+    stall = np.zeros(np.shape(es.dist), np.asarray(target.env_state.stall).dtype)
+    kw.update(best_dist=np.asarray(es.dist), stall=stall)
+    okw = {f.name: getattr(obs, f.name) for f in dc.fields(obs)}
+    okw.update(stall=np.zeros(np.shape(es.dist), np.asarray(target.obs.stall).dtype))
+    return old.replace(env_state=type(target.env_state)(**kw), obs=type(target.obs)(**okw))
 
 
 def tail(run: str | Path, last: int, skip: int = 0) -> list[Path]:

@@ -443,3 +443,31 @@ def test_stall_input_trains_evaluates_exports_and_runs_in_pybullet(tmp_path):
     cmd = actor(np.full((1, f, b), 4.0, np.float32), z2, z2, np.zeros(1, np.float32), z2,
                 np.ones((1, 2), np.float32), np.ones(1, bool), obs, np.array([3.0], np.float32))
     assert np.shape(cmd) == (1, 2) and np.all(np.isfinite(np.asarray(cmd)))
+
+
+def test_a_run_saved_before_the_stall_clock_resumes_with_the_clock_restarted(tmp_path):
+    """A runner checkpoint in the layout before ``EnvState.best_dist`` / ``stall`` and
+    ``Observation.stall`` (the state of every run saved before session 23) restores, checksum
+    checked, with the clock restarted as at a fresh start, and ``--resume`` trains on from it
+    (``runs/a32-s3``, saved by the code before, restores the same way)."""
+    import jax.numpy as jnp
+    from lstp_jax.train import _Stage
+    cfg = TrainConfig(**TINY, total_steps=32, out=str(tmp_path / "old"))
+    run = train(cfg)
+    ck = checkpoint.latest(run)
+    target = _Stage(cfg, cfg.preset).trainer.init(jax.random.PRNGKey(0))
+    runner = checkpoint.restore_runner(ck, target)
+    legacy = checkpoint._before_stall_clock(runner)
+    assert not hasattr(legacy.env_state, "stall") and not hasattr(legacy.obs, "stall")
+    assert len(jax.tree.leaves(legacy)) == len(jax.tree.leaves(runner)) - 3
+    meta = {k: v for k, v in checkpoint.read_meta(ck).items() if not k.endswith("_sha256")}
+    checkpoint.save(run, meta["update"], checkpoint.load(run).params, legacy, meta, keep=0)
+    back = checkpoint.restore_runner(checkpoint.latest(run), target)
+    np.testing.assert_array_equal(back.env_state.best_dist, runner.env_state.dist)
+    np.testing.assert_array_equal(back.env_state.stall, jnp.zeros_like(runner.env_state.stall))
+    np.testing.assert_array_equal(back.obs.stall, jnp.zeros_like(runner.obs.stall))
+    assert back.obs.stall.dtype == runner.obs.stall.dtype and back.env_state.stall.dtype == runner.env_state.stall.dtype
+    chex.assert_trees_all_equal(back.params, runner.params)
+    chex.assert_trees_all_equal(back.env_state.pos, runner.env_state.pos)
+    resumed = train(TrainConfig(**TINY, total_steps=48, resume=str(run)))
+    assert checkpoint.load(resumed).meta["agent_steps"] == 48
