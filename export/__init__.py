@@ -106,8 +106,7 @@ def export_policy(policy_name: str, params: Any, env_config: Any, out_dir: str |
                           "goal_heading": float(net.heading_scale), "v": float(net.v_max),
                           "w": float(net.w_max),
                           "range_encoding": str(net.range_encoding), "range_floor": float(net.range_floor),
-                          "stall_input": bool(getattr(net, "stall_input", False)),
-                          "stall_scale": float(getattr(net, "stall_scale", 10.0)),
+                          "stall_input": bool(net.stall_input), "stall_scale": float(net.stall_scale),
                           "rule": "scans / max_range (range_encoding linear) or min(1, log(max(d, range_floor) / "
                                   "range_floor) / log(max_range / range_floor)) (log); "
                                   "[d, psi, v, w] / [goal_distance, goal_heading, v, w]; with stall_input a fifth "

@@ -517,25 +517,29 @@ def goal_features(pose: Sequence[float], goal: Sequence[float], goal_clip: float
 
 
 class StallClock:
-    """The stall clock of ``lstp_jax.env`` (``Observation.stall``) for one robot: ``update(dist)``
-    once per control step with the current goal distance returns the seconds since the distance
-    last fell ``progress`` metres below its value at the last restart; ``reset()`` at a new goal
-    (the first ``update`` after it restarts the clock at 0)."""
+    """The stall clock of ``lstp_jax.env`` (``Observation.stall``): ``update(dist)`` once per control
+    step with the current goal distance (a number, or an array with one per robot) returns the
+    seconds since the distance last fell ``progress`` metres below its value at the last restart;
+    a robot whose ``active`` is False keeps its clock. ``reset()`` at a new goal: the first
+    ``update`` after it starts the clock at 0."""
 
     def __init__(self, progress: float, dt: float):
         self.progress, self.dt = float(progress), float(dt)
         self.reset()
 
     def reset(self) -> None:
-        self._best, self._steps = None, 0
+        self._best, self._steps = None, None
 
-    def update(self, dist: float) -> float:
-        d = float(dist)
-        if self._best is None or d < self._best - self.progress:
-            self._best, self._steps = d, 0
+    def update(self, dist, active=True):
+        d = np.asarray(dist, np.float64)
+        if self._best is None:
+            self._best, self._steps = d.copy(), np.zeros(d.shape, np.int64)
         else:
-            self._steps += 1
-        return self._steps * self.dt
+            restart = d < self._best - self.progress
+            self._best = np.where(restart, d, self._best)
+            self._steps = np.where(restart, 0, self._steps + np.asarray(active, np.int64))
+        seconds = self._steps * self.dt
+        return float(seconds) if seconds.ndim == 0 else seconds
 
 
 class Navigator:

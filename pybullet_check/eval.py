@@ -65,6 +65,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
+from export.runtime import StallClock
 from lstp_jax import metrics, sensor
 from lstp_jax.checkpoint import CheckpointError
 from lstp_jax.cli import bad_counts, cli_fail, code_version, parse, write_json
@@ -199,22 +200,13 @@ def make_bullet_actor(policy: PolicySpec, cfg: Config) -> Callable:
         return BlindActor(act_orca)
     net = policy.net
     params = jax.device_put(policy.params)
-    if getattr(net, "stall_input", False):
-        @jax.jit
-        def act_stall(frames, vel, pos, yaw, vxy, goal, active, obstacles, stall):
-            state = jnp.concatenate([sensor.goal_features(pos, yaw, goal, gclip), vel, stall[:, None]], -1)
-            mean, _, _ = net.apply(params, frames, state)
-            return command_from_action(mean, rb.v_max, rb.w_max)
-
-        return StallActor(act_stall)
-
     @jax.jit
-    def act_net(frames, vel, pos, yaw, vxy, goal, active, obstacles):
-        state = jnp.concatenate([sensor.goal_features(pos, yaw, goal, gclip), vel], -1)
+    def act_net(frames, vel, pos, yaw, vxy, goal, active, obstacles, *stall):  # stall: a StallActor's clock (A,)
+        state = jnp.concatenate([sensor.goal_features(pos, yaw, goal, gclip), vel, *(s[:, None] for s in stall)], -1)
         mean, _, _ = net.apply(params, frames, state)
         return command_from_action(mean, rb.v_max, rb.w_max)
 
-    return act_net
+    return StallActor(act_net) if net.stall_input else act_net
 
 
 # ------------------------------------------------------------------------------------------
@@ -341,11 +333,11 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
         path = [pos.copy()] if record else None
         z_prev = z
         reads_stall = getattr(actor, "reads_stall", False)
-        best = np.linalg.norm(goal - pos, axis=-1)  # the stall clock (StallActor), as lstp_jax.env keeps it
-        stall = np.zeros(a, np.int32)
+        clock = StallClock(lid.stall_progress, rb.dt)  # a StallActor's input, kept as lstp_jax.env keeps it
+        stall = clock.update(np.linalg.norm(goal - pos, axis=-1))
         for t in range(t_max):
             stack = f32(sensor.stack_of(frames, lid.frame_stride))
-            extra = (f32(stall * rb.dt),) if reads_stall else ()
+            extra = (f32(stall),) if reads_stall else ()
             cmd = np.asarray(actor(stack, f32(vel), f32(pos), f32(yaw), f32(vxy), goal32, active, obstacles, *extra),
                              np.float64)
             cmd = np.where(active[:, None], cmd, 0.0)
@@ -363,9 +355,7 @@ def run_bullet_episode(scene: Scene, cfg: Config, actor: Callable, rng: np.rando
                 for k in hits:
                     hits[k] = np.where(hit, h[k], hits[k])
             dist = np.linalg.norm(goal - pos, axis=-1)
-            restart = dist < best - lid.stall_progress
-            best = np.where(restart, dist, best)
-            stall = np.where(restart, 0, stall + active.astype(np.int32))
+            stall = clock.update(dist, active)
             arr = active & (dist < rw.arrival_radius) & ~hit
             steps = steps + active.astype(np.int32)
             collided |= hit
