@@ -31,7 +31,6 @@ import json
 import re
 import sys
 import tempfile
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
@@ -42,8 +41,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.common import machine_info, markdown_table, write_json  # noqa: E402
-from benchmarks.train_throughput import matmul_rate, networks_at  # noqa: E402
+from benchmarks.common import machine_info, markdown_table, timeit, write_json  # noqa: E402
+from benchmarks.train_throughput import flops, matmul_rate, networks_at  # noqa: E402
 from lstp_jax.cli import parse  # noqa: E402
 from lstp_jax.config import preset  # noqa: E402
 from lstp_jax.networks import POLICIES, make_network, network_kwargs  # noqa: E402
@@ -119,24 +118,12 @@ def rollout_parts(policy: str, envs: int, steps: int, repeats: int) -> dict:
             return c + 1e-6 * mean.sum(), value.sum()
         return jax.lax.scan(step, jnp.float32(0), None, length=steps)[1].sum()
 
-    s_sim = _median_ms(sim, (state, obs, key), repeats) / 1e3
-    s_net = _median_ms(forward, (params, obs, key), repeats) / 1e3
+    s_sim = timeit(lambda: sim(state, obs, key), repeats)["wall_s"]
+    s_net = timeit(lambda: forward(params, obs, key), repeats)["wall_s"]
     scans, st = flat_inputs(obs)
-    ca = jax.jit(lambda p: net.apply(p, scans, st)).lower(params).compile().cost_analysis()
-    ca = ca[0] if isinstance(ca, (list, tuple)) else ca
-    fl = float(ca.get("flops", float("nan"))) * steps
+    fl = flops(lambda p: net.apply(p, scans, st), params) * steps
     return {"envs": envs, "steps": steps, "simulator_s": s_sim, "network_forward_s": s_net,
             "network_forward_gflops_per_s": fl / s_net / 1e9}
-
-
-def _median_ms(f, args, repeats: int) -> float:
-    jax.block_until_ready(f(*args))
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(*args))
-        ts.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(ts))
 
 
 def _op_names(hlo_text: str) -> dict[str, str]:
@@ -207,13 +194,12 @@ def main(argv: list[str] | None = None) -> int:
     ms = {c: [] for c, _ in codes}
     for _ in range(3):  # alternate the versions: the host's speed drifts
         for c, _ in codes:
-            ms[c].append(_median_ms(*built[c], max(1, a.repeats // 3)))
+            f, args = built[c]
+            ms[c].append(1e3 * timeit(lambda: f(*args), max(1, a.repeats // 3))["wall_s"])
     results = {}
     for c, _ in codes:
         f, args = built[c]
-        ca = f.lower(*args).compile().cost_analysis()
-        ca = ca[0] if isinstance(ca, (list, tuple)) else ca
-        gflop = float(ca.get("flops", float("nan"))) / 1e9
+        gflop = flops(f, *args) / 1e9
         wall = float(np.median(ms[c]))
         results[c] = {"wall_ms": wall, "gflop": gflop, "gflops_per_s": gflop / wall * 1e3,
                       "of_matmul_rate": gflop / wall * 1e12 / rate, "profile": profile(f, args, a.repeats)}
