@@ -104,12 +104,13 @@ def cell_of(p: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> tuple[int, int]:
 
 
 def shortest_paths(obs: Obstacles, starts: np.ndarray, goals: np.ndarray, config: Config,
-                   res: float = 0.02) -> np.ndarray:
+                   res: float = 0.02, grow: float | None = None) -> np.ndarray:
     """Shortest collision-free path length (m) from each start to its goal among the static
-    obstacles (inf where none exists): (A,)."""
+    obstacles (inf where none exists): (A,). ``grow``: the clearance a free cell needs from every
+    footprint (default ``grown_radius(config)``: the robot's disk plus the collision distance)."""
     from scipy.sparse.csgraph import dijkstra
     xs, ys = grid_axes(config, res)
-    grow = grown_radius(config)
+    grow = grown_radius(config) if grow is None else float(grow)
     free = free_mask(obs, xs, ys, grow)
     g = _graph(free, res)
     out = np.full(len(starts), np.inf)

@@ -59,21 +59,14 @@ def bottleneck_margins(obstacles, starts: np.ndarray, goals: np.ndarray, config,
     """Per trial (one start and goal per scene, arrays of the scenes' leading axis): the largest of
     ``margins`` at which a path exists, -1 where none does at the first."""
     import jax
-    from scipy.sparse.csgraph import dijkstra
 
-    from lstp_jax import feasibility as fz
-    xs, ys = fz.grid_axes(config, res)
+    from lstp_jax.feasibility import shortest_paths
     r = config.robot.radius
     out = np.full(len(starts), -1.0)
     for e in range(len(starts)):
         obs = jax.tree.map(lambda x: x[e], obstacles)
-        (rs, cs), (rt, ct) = fz.cell_of(starts[e], xs, ys), fz.cell_of(goals[e], xs, ys)
-        for m in margins:
-            free = fz.free_mask(obs, xs, ys, r + m)
-            if not (free[rs, cs] and free[rt, ct]):
-                break
-            d = dijkstra(fz._graph(free, res), indices=rs * len(xs) + cs, min_only=True)[rt * len(xs) + ct]
-            if not np.isfinite(d):
+        for m in margins:  # the margins increase: the first without a path ends the search
+            if not np.isfinite(shortest_paths(obs, starts[e:e + 1], goals[e:e + 1], config, res, grow=r + m)[0]):
                 break
             out[e] = m
     return out

@@ -77,7 +77,7 @@ def make_probe_actor(net, cfg, mode: str, after_s: float, bearing_deg: float, ho
             off = jnp.where(on, offsets[block % 4], 0.0)[:, None]
             ang = obs.goal[..., 1] + off
             obs = obs.replace(goal=obs.goal.at[..., 1].set(jnp.arctan2(jnp.sin(ang), jnp.cos(ang))))
-        scans, st = flat_inputs(obs)
+        scans, st = flat_inputs(obs, net.stall_input)
         mean, log_std, _ = net.apply(params, scans, st)
         mean = mean.reshape(e, a, 2)
         if mode == "noise":
