@@ -13,8 +13,11 @@ Also registered: ``gymnasium.make("LstpNav-v0", config="single-5")`` and
 Spaces (from the ``Config``; F frames, N beams):
 
 * observation ``Dict(scans=Box(0, max_range, (F, N)), goal=Box([0, -pi], [goal_clip, pi]),
-  vel=Box(...))``, float32: the policy's inputs (``Observation``); ``vel`` is the measured
+  vel=Box(...), stall=Box(...))``, float32: the policy's inputs (``Observation``); ``vel`` is the measured
   (v, w), bounded by the wheel limits: ``|rim speed| <= (v_max + w_max L / 2)(1 + slip_clip)``.
+  ``stall=Box(0, (max_steps + 1) dt, (1,))`` is the stall clock in seconds (``Observation.stall``: the
+  time since the goal distance last fell ``lidar.stall_progress`` below its value at the clock's
+  last restart), the fifth state input of a policy trained with ``--stall-input``.
   ``gymnasium.wrappers.FlattenObservation`` makes it one vector.
 * action (``action=``): ``"normalized"`` (default) ``Box(-1, 1, (2,))`` mapped to
   ``v = v_max (a0 + 1) / 2``, ``w = w_max a1`` (= tanh of the trained policy's Gaussian action);
@@ -78,6 +81,7 @@ def observation_space(config: Config) -> spaces.Dict:
         "scans": spaces.Box(f32(0.0), f32(lid.max_range), (lid.frames, lid.beam_count), f32),
         "goal": spaces.Box(np.array([0.0, -math.pi], f32), np.array([lid.goal_clip, math.pi], f32), dtype=f32),
         "vel": spaces.Box(np.array([-rim, -w_bound], f32), np.array([rim, w_bound], f32), dtype=f32),
+        "stall": spaces.Box(f32(0.0), f32((config.episode.max_steps + 1) * rb.dt), (1,), f32),
     })
 
 
@@ -111,7 +115,7 @@ def _key(rng: np.random.Generator) -> jax.Array:
 def _obs_np(obs, sl=None) -> dict[str, np.ndarray]:
     """Observation pytree (host numpy arrays) -> dict, fresh arrays (optionally indexed)."""
     pick = (lambda a: np.array(a if sl is None else a[sl], np.float32))
-    return {"scans": pick(obs.scans), "goal": pick(obs.goal), "vel": pick(obs.vel)}
+    return {"scans": pick(obs.scans), "goal": pick(obs.goal), "vel": pick(obs.vel), "stall": pick(obs.stall[..., None])}
 
 
 # ------------------------------------------------------------------------------------------

@@ -50,6 +50,8 @@ def test_gym_episode_ends():
         obs, rew, term, trunc, info = env.step(np.array([0.0, 0.0]))
         assert obs in env.observation_space and isinstance(rew, float) and not term
         assert trunc == (t == SINGLE["max_steps"]), t
+        # the stall clock in seconds: it runs while the robot stands (no progress), closed form t dt
+        np.testing.assert_allclose(obs["stall"], [t * env.config.robot.dt], rtol=1e-6)
     assert info["ep_steps"] == SINGLE["max_steps"]
     # full speed ahead: the episode terminates (a collision, or an arrival) and says which
     env.reset(seed=5)
