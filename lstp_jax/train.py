@@ -114,6 +114,11 @@ class TrainConfig:
     r_arrival: Optional[float] = None
     """the arrival reward (``RewardConfig.r_arrival``, SPEC §5: 2); None: the reward calibration's (2
     in every calibration). Not scaled by --step-reward-hz: it is paid once per arrival"""
+    goal_progress: Optional[Literal["distance_angle", "distance"]] = None
+    """what the goal term measures progress on (``RewardConfig.progress``): distance_angle, the norm of
+    [goal distance, goal angle] (SPEC §5, the original code: turning towards the goal pays, turning
+    away costs), or distance alone (not in the paper: turning in place is free); None: the
+    calibration's (distance_angle in every calibration)"""
     collision_distance: Optional[float] = None
     """m, the clearance below which training counts a collision (``RewardConfig.collision_distance``,
     SPEC §5: 0.01); None: the calibration's (0.01 in every calibration). A larger value is a margin
@@ -279,6 +284,8 @@ class TrainConfig:
              "None or a finite number of metres in (0, 1)")
         need(finite(self.r_collision, lambda v: v <= 0),
              "r_collision", self.r_collision, "None or a finite number <= 0")
+        need(self.goal_progress in (None, "distance_angle", "distance"), "goal_progress", self.goal_progress,
+             "None, distance_angle, distance")
         need(self.reward_calibration in REWARD_CALIBRATIONS, "reward_calibration", self.reward_calibration,
              ", ".join(REWARD_CALIBRATIONS))
         need(finite(self.teacher_coef, lambda v: v >= 0) and self.teacher_coef is not None, "teacher_coef",
@@ -337,6 +344,8 @@ class TrainConfig:
         base = preset(stage)
         reward = {"obstacle_reward": self.reward, **REWARD_CALIBRATIONS[self.reward_calibration]}
         reward.update({k: getattr(self, k) for k in REWARD_OVERRIDES if getattr(self, k) is not None})
+        if self.goal_progress is not None:
+            reward["progress"] = self.goal_progress
         if self.step_reward_hz > 0:
             k = self.step_reward_hz / self.control_hz
             prox = reward.get("proximity_coef", base.reward.proximity_coef)

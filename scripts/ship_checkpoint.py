@@ -94,6 +94,8 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
     for k, what in REWARD_OVERRIDES.items():
         if tc.get(k) is not None:  # a reward override on top of the calibration (--r-collision, ...)
             extra.append(f"{what} {tc[k]} (--{k.replace('_', '-')})")
+    if tc.get("goal_progress") not in (None, "distance_angle"):
+        extra.append(f"progress measured on {tc['goal_progress']} (--goal-progress; spec distance_angle)")
     if tuple(tc["stages"]) != ("single-5", "single-30", "multi-10"):
         extra.append(f"curriculum stages {' -> '.join(tc['stages'])} (spec single-5 -> single-30 -> multi-10)")
     text = [

@@ -407,3 +407,29 @@ def test_time_price_on_every_step_but_arrival_and_collision(cfg):
     assert rw(time_coef=0.05, step_reward_hz=60.0, control_hz=15.0).time_coef == pytest.approx(0.2)
     with pytest.raises(ValueError, match="--time-coef"):
         rw(time_coef=-0.01)
+
+
+def test_goal_progress_on_distance_alone_makes_turning_in_place_free(cfg):
+    """``--goal-progress distance``: a robot that turns in place at a fixed goal distance earns 0
+    from the goal term, while the spec's ||[d, psi]|| charges w_goal (||[d, psi1]|| - ||[d, psi0]||)
+    in closed form for turning away (and pays as much for turning back); the option reaches the
+    stages, defaults to the spec's measure and refuses other values by name."""
+    import dataclasses
+    from lstp_jax.train import TrainConfig
+    rng = np.random.default_rng(5)
+    d = rng.uniform(0.5, 6.0, 64)
+    psi0, psi1 = rng.uniform(-math.pi, math.pi, 64), rng.uniform(-math.pi, math.pi, 64)
+    spec, dist = cfg.reward, cfg.override(reward={"progress": "distance"}).reward
+    assert spec.progress == "distance_angle"
+    term = lambda rw, a, b: rw.w_goal * (np.asarray(R.goal_measure(jnp.asarray(d), jnp.asarray(a), rw))  # noqa: E731
+                                         - np.asarray(R.goal_measure(jnp.asarray(d), jnp.asarray(b), rw)))
+    np.testing.assert_allclose(term(dist, psi0, psi1), 0.0, atol=1e-6)
+    np.testing.assert_allclose(term(spec, psi0, psi1),
+                               spec.w_goal * (np.hypot(d, psi0) - np.hypot(d, psi1)), rtol=1e-5, atol=1e-5)
+    away = term(spec, np.zeros(64), np.full(64, math.pi / 2))  # a quarter turn away from the goal
+    assert (away < 0).all()
+    rw = lambda **kw: dataclasses.replace(TrainConfig(), **kw).validate().env_config("single-30").reward  # noqa: E731
+    assert rw().progress == "distance_angle" and rw(goal_progress="distance").progress == "distance"
+    assert rw(goal_progress="distance", reward_calibration="calibrated").r_collision == -10.0
+    with pytest.raises(ValueError, match="--goal-progress"):
+        rw(goal_progress="angle")
