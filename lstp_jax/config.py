@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 SHAPES = ("sphere", "cube", "capsule", "cylinder")
+PROGRESS_MEASURES = ("distance_angle", "distance")  # RewardConfig.progress
 """Obstacle shape names; their index is the integer shape id used in arrays."""
 
 
@@ -320,6 +321,9 @@ class Config:
              f"less than the arena diagonal {math.hypot(*w.arena):.2f} m")
         need(rw.obstacle_reward in ("hs", "conventional"), "reward.obstacle_reward", rw.obstacle_reward,
              "'hs' or 'conventional'")
+        need(rw.progress in PROGRESS_MEASURES, "reward.progress", rw.progress, ", ".join(PROGRESS_MEASURES))
+        need(rw.hs_normalisation in ("one_sided", "two_sided"), "reward.hs_normalisation", rw.hs_normalisation,
+             "one_sided, two_sided")
         pos(rw.arrival_radius, "reward.arrival_radius")
         nonneg(rw.collision_distance, "reward.collision_distance")
         pos(rw.hs_sigma, "reward.hs_sigma")

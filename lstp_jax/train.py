@@ -46,7 +46,7 @@ import jax
 import jax.numpy as jnp
 
 from . import checkpoint as ckpt_mod
-from .config import PRESETS, REWARD_CALIBRATIONS, SINGLE_ROBOT_STAGES, Config, preset
+from .config import PRESETS, PROGRESS_MEASURES, REWARD_CALIBRATIONS, SINGLE_ROBOT_STAGES, Config, preset
 from .env import NavEnv
 from .networks import POLICIES, RANGE_ENCODINGS, make_network, network_kwargs, resolve_compute_dtype
 from .ppo import PPOConfig, make_train, shard_runner
@@ -284,8 +284,8 @@ class TrainConfig:
              "None or a finite number of metres in (0, 1)")
         need(finite(self.r_collision, lambda v: v <= 0),
              "r_collision", self.r_collision, "None or a finite number <= 0")
-        need(self.goal_progress in (None, "distance_angle", "distance"), "goal_progress", self.goal_progress,
-             "None, distance_angle, distance")
+        need(self.goal_progress is None or self.goal_progress in PROGRESS_MEASURES, "goal_progress",
+             self.goal_progress, "None, " + ", ".join(PROGRESS_MEASURES))
         need(self.reward_calibration in REWARD_CALIBRATIONS, "reward_calibration", self.reward_calibration,
              ", ".join(REWARD_CALIBRATIONS))
         need(finite(self.teacher_coef, lambda v: v >= 0) and self.teacher_coef is not None, "teacher_coef",

@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lstp_jax import checkpoint  # noqa: E402
 from lstp_jax.cli import parse  # noqa: E402
+from lstp_jax.config import RewardConfig  # noqa: E402
 from lstp_jax.ppo import PPOConfig  # noqa: E402
 from lstp_jax.train import METRIC_KEYS, REWARD_OVERRIDES, TEACHER_KEYS, metrics_rows, write_metrics  # noqa: E402
 
@@ -94,8 +95,8 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
     for k, what in REWARD_OVERRIDES.items():
         if tc.get(k) is not None:  # a reward override on top of the calibration (--r-collision, ...)
             extra.append(f"{what} {tc[k]} (--{k.replace('_', '-')})")
-    if tc.get("goal_progress") not in (None, "distance_angle"):
-        extra.append(f"progress measured on {tc['goal_progress']} (--goal-progress; spec distance_angle)")
+    if tc.get("goal_progress") not in (None, RewardConfig.progress):
+        extra.append(f"progress measured on {tc['goal_progress']} (--goal-progress; spec {RewardConfig.progress})")
     if tuple(tc["stages"]) != ("single-5", "single-30", "multi-10"):
         extra.append(f"curriculum stages {' -> '.join(tc['stages'])} (spec single-5 -> single-30 -> multi-10)")
     text = [

@@ -413,7 +413,8 @@ def test_goal_progress_on_distance_alone_makes_turning_in_place_free(cfg):
     """``--goal-progress distance``: a robot that turns in place at a fixed goal distance earns 0
     from the goal term, while the spec's ||[d, psi]|| charges w_goal (||[d, psi1]|| - ||[d, psi0]||)
     in closed form for turning away (and pays as much for turning back); the option reaches the
-    stages, defaults to the spec's measure and refuses other values by name."""
+    stages, defaults to the spec's measure and refuses other values by name, as the config itself does
+    (and an unknown HS normalisation)."""
     import dataclasses
     from lstp_jax.train import TrainConfig
     rng = np.random.default_rng(5)
@@ -433,3 +434,7 @@ def test_goal_progress_on_distance_alone_makes_turning_in_place_free(cfg):
     assert rw(goal_progress="distance", reward_calibration="calibrated").r_collision == -10.0
     with pytest.raises(ValueError, match="--goal-progress"):
         rw(goal_progress="angle")
+    with pytest.raises(ValueError, match="reward.progress"):  # the config itself refuses a measure it would not compute
+        cfg.override(reward={"progress": "angle"})
+    with pytest.raises(ValueError, match="reward.hs_normalisation"):
+        cfg.override(reward={"hs_normalisation": "both"})
