@@ -738,10 +738,16 @@ RECIPES: dict[str, dict] = {
 ``demo``: the embedded default (used when ``--recipe`` is not given); ``spec``: the
 ``TrainConfig`` defaults, i.e. the spec's; ``lstp-nav``: LSTP-Net through the curriculum after a
 DAgger warm start from the planner expert (attempt 18: +15.8 points on table2-orig and +6.4 on
-table1 against ``lstp-nav-ppo``, screening means of two seeds); ``lstp-nav-ppo``: the same with
-pure PPO from a random network, as the paper trains (``lstp-nav`` before attempt 18). What each
+table1 against ``lstp-nav-ppo``, screening means of two seeds), PPO's step size starting at 1e-5
+(attempt 24: the first update after the warm start keeps KL 0.006-0.008 instead of 1.7-12.9), the
+scan read on a log scale (attempt 32) and the stall clock as an input (attempt 34: the first pair to
+pass the screening rule, seed 3 means table1 73.2 / table2-orig 82.1 against bars 69.4 / 62.9);
+``lstp-nav-ppo``: the curriculum with pure PPO from a random network, as the paper trains
+(``lstp-nav`` before attempt 18), with the spec's linear scan and no stall clock. What each
 setting is for and the experiments behind it are in docs/training-log.md."""
-RECIPES["lstp-nav"] = dict(RECIPES["lstp-nav-ppo"], warm_start="dagger")
+RECIPES["lstp-nav"] = dict(RECIPES["lstp-nav-ppo"], warm_start="dagger",
+                           ppo=dataclasses.replace(RECIPES["lstp-nav-ppo"]["ppo"], lr=1e-5),
+                           range_encoding="log", stall_input=True)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -166,7 +166,8 @@ def test_train_dagger_warm_start_clones_then_trains_and_resumes(run, tmp_path, m
     small = dict(net_hidden=bc_cfg.net_hidden, stages=("single-5", "single-30", "multi-10"), num_envs=2,
                  num_envs_multi=1, total_steps=16, dagger_iterations=3, dagger_episodes=5, dagger_updates=7,
                  ppo=train.PPOConfig(rollout_len=8, minibatches=2, epochs=1, ent_coef=0.0),
-                 out=str(out), seed=4, progress=False, tensorboard=False)
+                 out=str(out), seed=4, progress=False, tensorboard=False,
+                 range_encoding="linear", stall_input=False)  # the stand-in clone's network (the recipe's: log, clock)
     tc = dataclasses.replace(train.TrainConfig(), **{**train.RECIPES["lstp-nav"], **small})
     assert tc.warm_start == "dagger" and tc.dagger_stages() == ("single-5", "single-30")
     train.train(tc)
@@ -262,6 +263,7 @@ def test_train_dagger_multi_episodes_reaches_the_imitation_config():
     assert ic.stages == ("single-5", "single-15", "single-30")
     plain = dataclasses.replace(TrainConfig(), **RECIPES["lstp-nav"]).imitation_config("x")
     assert plain.multi_stage is None and plain.expert.robots == "ignore"  # the recipe's clone is unchanged
+    assert plain.stall_input is True and plain.range_encoding == "log"  # and reads what PPO's network reads
     with pytest.raises(ValueError, match="--dagger-multi-episodes"):
         dataclasses.replace(tc, stages=("single-5", "single-30"), preset="single-5").validate()
 

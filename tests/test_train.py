@@ -363,7 +363,13 @@ def test_flags_start_from_the_demo_recipe_unless_told(monkeypatch, tmp_path):
     assert rec.warm_start == "dagger"  # attempt 18: the DAgger start is lstp-nav's; lstp-nav-ppo is pure PPO
     T.main(["--recipe", "lstp-nav-ppo", "--out", str(tmp_path / "d")])
     assert seen[-1].warm_start == "none" and seen[-1].recipe == "lstp-nav-ppo"
-    assert dataclasses.replace(seen[-1], warm_start="dagger", recipe="lstp-nav", out=rec.out, ppo=rec.ppo) == rec
+    assert dataclasses.replace(seen[-1], warm_start="dagger", recipe="lstp-nav", out=rec.out, ppo=rec.ppo,
+                               range_encoding="log", stall_input=True) == rec
+    # attempt 34's flags are the recipe's (its screening passed): the same config without them
+    T.main(["--recipe", "lstp-nav", "--out", str(tmp_path / "e")])
+    T.main(["--recipe", "lstp-nav", "--ppo.lr", "1e-5", "--range-encoding", "log", "--stall-input", "--out", str(tmp_path / "e")])
+    assert seen[-2] == seen[-1] and seen[-1].ppo.lr == 1e-5 and seen[-1].range_encoding == "log" and seen[-1].stall_input
+    assert seen[-3].ppo.lr == PPOConfig().lr and seen[-3].range_encoding == "linear" and not seen[-3].stall_input  # lstp-nav-ppo
     with pytest.raises(SystemExit):
         T.main(["--recipe", "nope"])
 
