@@ -75,6 +75,13 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
             if (src_run / name).is_file():
                 shutil.copy(src_run / name, dest / f"warm_start_{src_run.name}_{name}")
         src = load_config_field(src_run, "init_params")
+    if tc.get("warm_start") == "dagger" and (run / "imitation").is_dir():
+        # the recipe's DAgger clone, made by the same command into RUN/imitation before PPO started
+        im_ck = checkpoint.latest(run / "imitation")
+        sources.append((im_ck, checkpoint.read_meta(im_ck)))
+        for name in ("metrics.csv", "imitation.json"):
+            if (run / "imitation" / name).is_file():
+                shutil.copy(run / "imitation" / name, dest / f"warm_start_imitation_{name}")
     src_text = ", ".join(f"{c} at update {m['update']}" for c, m in sources)
     extra = []
     ppo = tc.get("ppo", {})
@@ -89,7 +96,9 @@ def ship(run: Path, dest: Path, update: int | None = None) -> Path:
     for k, spec_v, what in (("reward_calibration", "paper", "reward calibration"),
                             ("curriculum_signal", "episodes", "curriculum signal"),
                             ("stagger_resets", False, "staggered scene re-draws"),
-                            ("compute_dtype", "float32", "matmul dtype"), ("recipe", None, "recipe")):
+                            ("compute_dtype", "float32", "matmul dtype"),
+                            ("range_encoding", "linear", "scan encoding"), ("stall_input", False, "stall clock input"),
+                            ("frame_stride", 1, "frame stride"), ("recipe", None, "recipe")):
         if k in tc and tc[k] != spec_v:
             extra.append(f"{what} {tc[k]}" + (f" (spec {spec_v})" if spec_v is not None else ""))
     for k, what in REWARD_OVERRIDES.items():

@@ -187,6 +187,15 @@ def test_train_dagger_warm_start_clones_then_trains_and_resumes(run, tmp_path, m
         dataclasses.replace(tc, init_params=str(cloned)).validate()
     with pytest.raises(ValueError, match="single-robot"):
         dataclasses.replace(tc, stages=("multi-10",), preset="multi-10").validate()
+    # shipping the run names the clone as its warm start and keeps the clone's records beside its own
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from ship_checkpoint import ship
+    dest = ship(out, tmp_path / "ship")
+    text = (dest / "TRAINING.md").read_text()
+    clone_steps = ckpt_mod.read_meta(cloned)["agent_steps"]
+    assert f"{cloned} at update {ckpt_mod.read_meta(cloned)['update']}" in text and f"{32 + clone_steps:,} agent-steps" in text
+    assert (dest / "warm_start_imitation_metrics.csv").is_file() and "scan encoding" not in text  # linear here
 
 
 def _swap_scene(cfg, n=8, radius=3.0):

@@ -70,6 +70,18 @@ def policy(policy_dir):
 
 
 @pytest.fixture(scope="module")
+def clockless_dir(tmp_path_factory):
+    """checkpoints/lstp-a18 exported: a policy without the stall clock, whose Twist depends on the
+    scans, odometry and goal alone (the live node's ticks since the goal are not known to the test;
+    the stall path: test_core_keeps_the_stall_clock_for_a_stall_input_policy)."""
+    out = tmp_path_factory.mktemp("policy_clockless")
+    r = subprocess.run([sys.executable, "-m", "export", str(ROOT / "checkpoints" / "lstp-a18"), "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
 def ros_env(tmp_path_factory):
     """A ROS master on a free loopback port; yields the environment for its clients."""
     reason = _ros_missing()
@@ -152,7 +164,9 @@ def test_core_stack_goal_features_and_stop_rules(policy):
         core.on_odom(0.05 * k, 0.5, -0.2, 0.3, 0.25, -0.4)
         d = core.tick(0.05 * k)
         hist = [frames[0]] * 5 + frames[1:k + 1]
-        want = policy.act(np.stack(hist[-5:]), feats, np.array([0.25, -0.4], np.float32))
+        # the robot stands still: the stall clock (the shipped policy reads it) is one control step more per tick
+        extra = {"stall": (k - 1) * policy.control_dt} if policy.stall_input else {}
+        want = policy.act(np.stack(hist[-5:]), feats, np.array([0.25, -0.4], np.float32), **extra)
         assert d.status == DRIVING and d.publish
         np.testing.assert_allclose((d.v, d.w), want, atol=1e-6)
         np.testing.assert_array_equal(core.stack, np.stack(hist[-5:]))
@@ -193,10 +207,12 @@ def _window(twists, t0, t1):
     return [(v, w) for t, v, w in twists if t0 <= t < t1]
 
 
-def test_node_twist_equals_policy_and_stops(ros_env, policy_dir, policy, tmp_path):
+def test_node_twist_equals_policy_and_stops(ros_env, clockless_dir, tmp_path):
     """tests/ros_probe.py plays phases of scans / odometry / goals; every Twist the node sent
     is checked against Policy.act on the frame stack those scans make, and the stop rules."""
-    node = _start_node(ros_env, policy_dir, tmp_path / "node.log", "_scan_timeout:=0.3", "_odom_timeout:=0.3",
+    policy = Policy.load(clockless_dir)
+    assert not policy.stall_input
+    node = _start_node(ros_env, clockless_dir, tmp_path / "node.log", "_scan_timeout:=0.3", "_odom_timeout:=0.3",
                        "_idle_zero_count:=3")
     try:
         probe = subprocess.run([SYSTEM_PY, str(ROOT / "tests" / "ros_probe.py"), "--node-pid", str(node.pid),

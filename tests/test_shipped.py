@@ -12,10 +12,11 @@ import pytest
 from export.__main__ import main as export_main
 from export.runtime import Policy
 from lstp_jax import checkpoint
-from lstp_jax.networks import command_from_action
+from lstp_jax.networks import command_from_action, state_dim
 
 ROOT = Path(__file__).resolve().parents[1] / "checkpoints"
-SHIPPED = {"lstp": ("lstp", "hs"), "lstp-a14": ("lstp", "hs"), "lstp-recipe-s1": ("lstp", "hs"),
+SHIPPED = {"lstp": ("lstp", "hs"), "lstp-a14": ("lstp", "hs"), "lstp-recipe-s0": ("lstp", "hs"),
+           "lstp-a18": ("lstp", "hs"), "lstp-a18-s1": ("lstp", "hs"),
            "lstp-ppo": ("lstp", "hs"), "lstp-ppo-s1": ("lstp", "hs"), "lstp-swap": ("lstp", "hs"), "gru": ("gru", "hs"),
            "linear": ("linear", "hs"), "cnn": ("cnn", "conventional"), "lstp-conventional": ("lstp", "conventional")}
 PRE_CHECKSUM = {"gru", "linear", "cnn", "lstp-conventional"}
@@ -33,8 +34,13 @@ PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, a
     "lstp-ppo": ("6abd6da5dc6e204eeb9338f6997c45a4cfd6bf2a63c1783ba9387de6800fc268", 1350789),
     "lstp-ppo-s1": ("1a26e16d980f88f31c8579488eb913736155a90bbf728ea24f43d0177a11fc85", 1350789),
     # attempt 18 (session 9): the recipe with its DAgger warm start, seeds 0 and 1, final checkpoints
-    "lstp": ("b09ad5b525182fa7aa74a39f09cdd87e883d29e5d1ea0e1e7d5644ddeea94e45", 1350789),
-    "lstp-recipe-s1": ("ae5fd5411cb77d79c8b1de8a264ed8d73de27cb4370610dafe9754ed90e0b127", 1350789),
+    # (checkpoints/lstp and lstp-recipe-s1 until session 24)
+    "lstp-a18": ("b09ad5b525182fa7aa74a39f09cdd87e883d29e5d1ea0e1e7d5644ddeea94e45", 1350789),
+    "lstp-a18-s1": ("ae5fd5411cb77d79c8b1de8a264ed8d73de27cb4370610dafe9754ed90e0b127", 1350789),
+    # attempt 34 (session 25): the recipe with the log-scale scan and the stall clock (256 more
+    # parameters: the stall input's kernel row), seeds 1 and 0, final checkpoints
+    "lstp": ("d740df438f5f8c62a5e17b00ccc86be95acf02e8414e5c15e9a79d0ff15fb4fe", 1351045),
+    "lstp-recipe-s0": ("87d9203ed4909dc46d75275c43700756630d5b222c556b2de436b67a9b62cdaa", 1351045),
 }
 
 
@@ -53,8 +59,10 @@ def test_shipped_checkpoint_loads_and_exports(name, tmp_path, capsys):
     assert checkpoint.tree_sha256(pol.params) == digest
     assert sum(x.size for x in jax.tree.leaves(pol.params)) == count
     f, b = pol.config.lidar.frames, pol.config.lidar.beam_count
+    n_state = state_dim(pol.network())  # 5 for a network trained with --stall-input
+    assert n_state == (5 if pol.net_kwargs.get("stall_input") else 4)
     fresh = jax.eval_shape(pol.network().init, jax.random.PRNGKey(0), jax.ShapeDtypeStruct((1, f, b), np.float32),
-                           jax.ShapeDtypeStruct((1, 4), np.float32))
+                           jax.ShapeDtypeStruct((1, n_state), np.float32))
     chex.assert_trees_all_equal_shapes_and_dtypes(pol.params, fresh)
     policy, reward = SHIPPED[name]
     assert pol.policy == policy and pol.meta["train_config"]["reward"] == reward
@@ -66,9 +74,11 @@ def test_shipped_checkpoint_loads_and_exports(name, tmp_path, capsys):
     scans = rng.uniform(0.2, 4.0, (6, f, b)).astype(np.float32)
     goal = np.stack([rng.uniform(0.1, 4.0, 6), rng.uniform(-3, 3, 6)], 1).astype(np.float32)
     vel = np.stack([rng.uniform(0, 1, 6), rng.uniform(-3, 3, 6)], 1).astype(np.float32)
-    mean, log_std, value = jax.jit(pol.network().apply)(pol.params, scans, np.concatenate([goal, vel], 1))
+    stall = rng.uniform(0.0, 15.0, (6, 1)).astype(np.float32)  # seconds; the network reads min(s / 10, 1)
+    state = np.concatenate([goal, vel] + ([stall] if n_state == 5 else []), 1)
+    mean, log_std, value = jax.jit(pol.network().apply)(pol.params, scans, state)
     assert np.all(np.isfinite(mean)) and np.all(np.isfinite(value)) and np.all(np.isfinite(log_std))
     v, w = command_from_action(mean, pol.config.robot.v_max, pol.config.robot.w_max)
-    v2, w2 = Policy.load(tmp_path / "x").act(scans, goal, vel)
+    v2, w2 = Policy.load(tmp_path / "x").act(scans, goal, vel, **({"stall": stall[:, 0]} if n_state == 5 else {}))
     np.testing.assert_allclose(v2, np.asarray(v), atol=1e-4)
     np.testing.assert_allclose(w2, np.asarray(w), atol=1e-4)
