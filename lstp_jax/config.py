@@ -18,8 +18,9 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 SHAPES = ("sphere", "cube", "capsule", "cylinder")
-PROGRESS_MEASURES = ("distance_angle", "distance")  # RewardConfig.progress
 """Obstacle shape names; their index is the integer shape id used in arrays."""
+PROGRESS_MEASURES = ("distance_angle", "distance")
+"""What the goal term may measure progress on (``RewardConfig.progress``)."""
 
 
 @dataclass(frozen=True)

@@ -54,14 +54,19 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
-def policy_dir(tmp_path_factory):
-    """checkpoints/lstp exported with ``python -m export`` (what a robot would get)."""
-    out = tmp_path_factory.mktemp("policy")
-    r = subprocess.run([sys.executable, "-m", "export", str(ROOT / "checkpoints" / "lstp"), "--out", str(out)],
+def _export(tmp_path_factory, name: str) -> Path:
+    """checkpoints/NAME exported with ``python -m export`` (what a robot would get)."""
+    out = tmp_path_factory.mktemp(f"policy_{name}")
+    r = subprocess.run([sys.executable, "-m", "export", str(ROOT / "checkpoints" / name), "--out", str(out)],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     return out
+
+
+@pytest.fixture(scope="module")
+def policy_dir(tmp_path_factory):
+    """checkpoints/lstp, exported."""
+    return _export(tmp_path_factory, "lstp")
 
 
 @pytest.fixture(scope="module")
@@ -74,11 +79,7 @@ def clockless_dir(tmp_path_factory):
     """checkpoints/lstp-a18 exported: a policy without the stall clock, whose Twist depends on the
     scans, odometry and goal alone (the live node's ticks since the goal are not known to the test;
     the stall path: test_core_keeps_the_stall_clock_for_a_stall_input_policy)."""
-    out = tmp_path_factory.mktemp("policy_clockless")
-    r = subprocess.run([sys.executable, "-m", "export", str(ROOT / "checkpoints" / "lstp-a18"), "--out", str(out)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    return out
+    return _export(tmp_path_factory, "lstp-a18")
 
 
 @pytest.fixture(scope="module")
