@@ -3,9 +3,11 @@
 ``make_train(env, policy, ppo, num_envs)`` returns a ``Trainer`` with
 
 * ``init(key, params=None)`` -> ``RunnerState`` (network, optimiser, vectorised environments);
-* ``update_chunk(runner, num_updates)`` -> ``(runner, metrics)``: ``num_updates`` PPO updates in
-  one compiled ``lax.scan``; ``metrics`` is a dict of (num_updates,) arrays (small: reduced inside
-  the jitted function, never the per-step data).
+* ``update_chunk(runner, num_updates, teacher=None, kl_scale=1.0)`` -> ``(runner, metrics)``:
+  ``num_updates`` PPO updates in one compiled ``lax.scan``; ``metrics`` is a dict of (num_updates,)
+  arrays (small: reduced inside the jitted function, never the per-step data). ``kl_scale``
+  multiplies the KL target of the adaptive step size (a traced value: the trainer's final anneal,
+  ``lstp_jax.train`` ``--final-kl-anneal``, changes it without a recompile).
 
 All agents of all environments share one policy and each agent's transitions are its own
 trajectory. ``done = terminated | truncated``; a truncated (time-limit) transition is
@@ -205,12 +207,13 @@ def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
                        optax.inject_hyperparams(optax.adam)(learning_rate=lr, eps=cfg.adam_eps))
 
 
-def kl_adapt(opt_state, approx_kl: jax.Array, cfg: PPOConfig):
-    """The KL-adaptive step size of SPEC §8 applied to ``make_optimizer``'s learning rate."""
+def kl_adapt(opt_state, approx_kl: jax.Array, cfg: PPOConfig, scale: jax.Array | float = 1.0):
+    """The KL-adaptive step size of SPEC §8 applied to ``make_optimizer``'s learning rate, its KL
+    target ``cfg.target_kl`` times ``scale`` (1: the spec's rule, the same thresholds to the bit)."""
     hp = opt_state[1].hyperparams
     lr = hp["learning_rate"]
-    lr = jnp.where(approx_kl > 1.5 * cfg.target_kl, lr * cfg.kl_lr_down,
-                   jnp.where(approx_kl < 0.5 * cfg.target_kl, lr * cfg.kl_lr_up, lr))
+    lr = jnp.where(approx_kl > (1.5 * cfg.target_kl) * scale, lr * cfg.kl_lr_down,
+                   jnp.where(approx_kl < (0.5 * cfg.target_kl) * scale, lr * cfg.kl_lr_up, lr))
     lr = jnp.clip(lr, cfg.lr_min, cfg.lr_max).astype(jnp.asarray(hp["learning_rate"]).dtype)
     inner = opt_state[1]._replace(hyperparams=dict(hp, learning_rate=lr))
     return (opt_state[0], inner) + tuple(opt_state[2:])
@@ -322,7 +325,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
         last_value = apply_fn(params, scans, st)[2]
         return env_state, obs, key, ep_ret, stats, traj, last_value
 
-    def update(runner: RunnerState, teacher: Teacher | None):
+    def update(runner: RunnerState, teacher: Teacher | None, kl_scale: jax.Array | float = 1.0):
         env_state, obs, key, ep_ret, stats, traj, last_value = rollout(runner)
         adv, ret = gae(traj.reward, traj.value, traj.done, last_value, ppo.gamma, ppo.gae_lambda)
         flat = jax.tree.map(lambda x: x.reshape((T * N,) + x.shape[2:]), traj)
@@ -352,7 +355,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
                 params = optax.apply_updates(params, updates)
                 aux = dict(aux, loss=loss, grad_norm=_global_norm(grads))
                 if ppo.kl_adaptive_lr:
-                    opt_state = kl_adapt(opt_state, aux["approx_kl"], ppo)
+                    opt_state = kl_adapt(opt_state, aux["approx_kl"], ppo, kl_scale)
                 return (params, opt_state), aux
 
             k_teach = jax.random.split(jax.random.fold_in(k, 1), ppo.minibatches)  # unused without a teacher
@@ -381,14 +384,22 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
                              update=runner.update + 1, ep_return=ep_ret)
         return runner, metrics
 
-    def update_chunk(runner: RunnerState, num_updates: int, teacher: Teacher | None = None):
+    def update_chunk(runner: RunnerState, num_updates: int, teacher: Teacher | None = None,
+                     kl_scale: jax.Array | float = 1.0):
         if teacher is not None and teacher_coef == 0:
             teacher = None  # a teacher with no weight is PPO alone
-        return jax.lax.scan(lambda r, _: update(r, teacher), runner, None, length=num_updates)
+        return jax.lax.scan(lambda r, _: update(r, teacher, kl_scale), runner, None, length=num_updates)
+
+    chunk_jit = jax.jit(update_chunk, static_argnums=1, donate_argnums=0)
+
+    def update_chunk_f32(runner: RunnerState, num_updates: int, teacher: Teacher | None = None,
+                         kl_scale: jax.Array | float = 1.0):
+        # one float32 signature whatever the caller passes: a new kl_scale is a new value, not a recompile
+        return chunk_jit(runner, num_updates, teacher, jnp.asarray(kl_scale, jnp.float32))
 
     return Trainer(env=env, net=net, ppo=ppo, num_envs=num_envs, init=init,
-                   update_chunk=jax.jit(update_chunk, static_argnums=1, donate_argnums=0),
-                   update_fn=lambda runner, teacher=None: update(runner, teacher),
+                   update_chunk=update_chunk_f32,
+                   update_fn=lambda runner, teacher=None, kl_scale=1.0: update(runner, teacher, kl_scale),
                    rollout_fn=jax.jit(lambda r: rollout(r)[4]))
 
 

@@ -182,6 +182,13 @@ class TrainConfig:
     """with K >= 1, the run's end also writes the uniform weight average of its last K checkpoints
     (``checkpoint.average``; updates --checkpoint-every apart) as OUT/average, a checkpoint that
     ``lstp_jax.evaluate OUT/average`` loads (fewer if the run has fewer); 0: none"""
+    final_kl_anneal: float = 0.0
+    """fraction of --total-steps at the end of the run over which the KL target of PPO's adaptive step
+    size (--ppo.target-kl) falls linearly to --final-kl-scale times its value, so that the last
+    updates move the policy less and the final checkpoint is the policy the run converged to (not in
+    the paper; 0: off, the spec's constant target). The step size still stops at --ppo.lr-min"""
+    final_kl_scale: float = 0.1
+    """the KL target's factor at the end of the run under --final-kl-anneal"""
     net_hidden: int = 256
     """hidden size of the encoder (SPEC: 256)"""
     compute_dtype: Literal["auto", "float32", "bfloat16"] = "auto"
@@ -267,6 +274,12 @@ class TrainConfig:
         need(self.checkpoint_every >= 1, "checkpoint_every", self.checkpoint_every, ">= 1")
         need(self.keep_checkpoints >= 0, "keep_checkpoints", self.keep_checkpoints, ">= 0")
         need(self.average_last >= 0, "average_last", self.average_last, ">= 0 (0: no average)")
+        need(isinstance(self.final_kl_anneal, (int, float)) and 0 <= self.final_kl_anneal <= 1, "final_kl_anneal",
+             self.final_kl_anneal, "a fraction in [0, 1] (0: off)")
+        need(isinstance(self.final_kl_scale, (int, float)) and 0 < self.final_kl_scale <= 1, "final_kl_scale",
+             self.final_kl_scale, "a factor in (0, 1]")
+        need(self.final_kl_anneal == 0 or self.ppo.kl_adaptive_lr, "final_kl_anneal", self.final_kl_anneal,
+             "0 while --ppo.no-kl-adaptive-lr (the anneal lowers the adaptive rule's KL target)")
         need(self.average_last == 0 or self.keep_checkpoints == 0 or self.keep_checkpoints >= self.average_last,
              "keep_checkpoints", self.keep_checkpoints, f"0 (all) or >= --average-last ({self.average_last}), "
              f"so that the checkpoints to average are kept")
@@ -385,7 +398,8 @@ class TrainConfig:
 RESUME_MAY_CHANGE = frozenset({
     "total_steps", "curriculum", "advance_sr", "advance_window", "min_stage_updates", "max_stage_updates",
     "out", "resume", "overwrite", "recipe", "init_params", "chunk_updates", "checkpoint_every", "keep_checkpoints",
-    "average_last", "progress", "tensorboard", "devices", "compute_dtype", "curriculum_signal"})
+    "average_last", "progress", "tensorboard", "devices", "compute_dtype", "curriculum_signal",
+    "final_kl_anneal", "final_kl_scale"})
 """The schedule fields a ``--resume`` may change; any other field that differs from the run's is refused."""
 
 TEACHER_CHANNELS = {"both": (1.0, 1.0), "speed": (1.0, 0.0), "turn": (0.0, 1.0)}
@@ -401,7 +415,19 @@ column of a metrics CSV is a number)."""
 
 def metric_keys(cfg: "TrainConfig") -> tuple[str, ...]:
     """The metrics CSV's columns for a run of ``cfg``."""
-    return METRIC_KEYS + (TEACHER_KEYS if cfg.teacher_coef > 0 else ())
+    return (METRIC_KEYS + (TEACHER_KEYS if cfg.teacher_coef > 0 else ())
+            + (("target_kl",) if cfg.final_kl_anneal > 0 else ()))
+
+
+def kl_scale_at(cfg: "TrainConfig", agent_steps: int) -> float:
+    """The factor on PPO's KL target for the update that starts after ``agent_steps``: 1 until the
+    last ``cfg.final_kl_anneal`` of ``cfg.total_steps``, then linear down to ``cfg.final_kl_scale``
+    at the budget's end (``--final-kl-anneal``)."""
+    if cfg.final_kl_anneal <= 0:
+        return 1.0
+    start = cfg.total_steps * (1.0 - cfg.final_kl_anneal)
+    frac = min(1.0, max(0.0, (agent_steps - start) / (cfg.total_steps * cfg.final_kl_anneal)))
+    return 1.0 - (1.0 - cfg.final_kl_scale) * frac
 
 
 class _Stage:
@@ -487,7 +513,8 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
         update, agent_steps = meta["update"], meta["agent_steps"]
         stage_updates, wall0 = meta["stage_updates"], meta["wall_s"]
         history = [tuple(h) for h in meta["sr_history"]]
-        _truncate_csv(run / "metrics.csv", update, metric_keys(cfg))
+        # rows from before a --final-kl-anneal given on this resume had the constant target
+        _truncate_csv(run / "metrics.csv", update, metric_keys(cfg), fill={"target_kl": cfg.ppo.target_kl})
         print(f"resumed {run} at update {update} ({agent_steps} agent-steps, stage {stage.name})", flush=True)
     else:
         if warm is not None:
@@ -551,7 +578,9 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
                        f"{teacher.filled} kept")
                 (bar.write if bar is not None else print)(msg)
             t0 = time.time()
-            runner, metrics = stage.trainer.update_chunk(runner, cfg.chunk_updates, teacher_arrays)  # None: PPO alone
+            kl_scale = kl_scale_at(cfg, agent_steps)
+            runner, metrics = stage.trainer.update_chunk(runner, cfg.chunk_updates, teacher_arrays,  # None: PPO alone
+                                                         kl_scale)
             metrics = jax.device_get(metrics)
             dt = time.time() - t0
             n = cfg.chunk_updates
@@ -578,6 +607,8 @@ def train(cfg: TrainConfig, progress_fn: Callable[[dict], None] | None = None,
                            steps_per_s=stage.steps_per_update * n / dt, wall_s=wall0 + time.time() - t_start)
                 if teacher is not None:
                     row["teacher_samples"] = teacher.filled
+                if cfg.final_kl_anneal > 0:
+                    row["target_kl"] = cfg.ppo.target_kl * kl_scale
                 _append_csv(csv_path, row, metric_keys(cfg))
                 if tb is not None:
                     for k in metric_keys(cfg):
@@ -698,9 +729,15 @@ def write_metrics(path: Path, rows: list[dict], keys: tuple[str, ...] = METRIC_K
         w.writerows(rows)
 
 
-def _truncate_csv(path: Path, update: int, keys: tuple[str, ...] = METRIC_KEYS) -> None:
-    """Keep the header and the rows up to ``update`` (resume) or start a new file."""
-    write_metrics(path, metrics_rows(path, update) if update > 0 and path.is_file() else [], keys)
+def _truncate_csv(path: Path, update: int, keys: tuple[str, ...] = METRIC_KEYS, fill: dict | None = None) -> None:
+    """Keep the header and the rows up to ``update`` (resume) or start a new file; ``fill``: the values of
+    columns the kept rows lack (a resume that adds a column, e.g. ``--final-kl-anneal`` on a run without it)."""
+    rows = metrics_rows(path, update) if update > 0 and path.is_file() else []
+    for r in rows:
+        for k, v in (fill or {}).items():
+            if r.get(k) in (None, ""):
+                r[k] = v
+    write_metrics(path, rows, keys)
 
 
 def _append_csv(path: Path, row: dict, keys: tuple[str, ...] = METRIC_KEYS) -> None:

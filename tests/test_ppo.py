@@ -93,3 +93,33 @@ def test_ppo_config_validation():
         PPOConfig(lr=-1.0).validate()
     with pytest.raises(ValueError, match="ppo.gamma"):
         PPOConfig(gamma=1.5).validate()
+
+
+def test_kl_adaptive_rule_and_its_scaled_target():
+    """SPEC §8's rule: lr x 0.9 above 1.5 target, x 1.1 below 0.5 target, clipped to [lr_min, lr_max];
+    a scale multiplies both thresholds (the trainer's final anneal)."""
+    import jax
+    from lstp_jax.ppo import kl_adapt, make_optimizer
+    cfg = PPOConfig(lr=1e-4, target_kl=0.01, lr_min=1e-5, lr_max=1e-3)
+    state = make_optimizer(cfg).init({"w": jnp.zeros(3)})
+    lr = lambda s: float(s[1].hyperparams["learning_rate"])  # noqa: E731
+    for kl, scale, want in [(0.02, 1.0, 0.9e-4), (0.003, 1.0, 1.1e-4), (0.01, 1.0, 1e-4),
+                            (0.003, 0.1, 0.9e-4), (0.0004, 0.1, 1.1e-4), (0.001, 0.1, 1e-4)]:
+        got = lr(kl_adapt(state, jnp.float32(kl), cfg, jnp.float32(scale)))
+        assert got == pytest.approx(want, rel=1e-6), (kl, scale)
+    # the floor and the ceiling
+    low = make_optimizer(dataclasses_replace(cfg, lr=1e-5)).init({"w": jnp.zeros(3)})
+    assert lr(kl_adapt(low, jnp.float32(1.0), cfg)) == pytest.approx(1e-5, rel=1e-6)
+    high = make_optimizer(dataclasses_replace(cfg, lr=1e-3)).init({"w": jnp.zeros(3)})
+    assert lr(kl_adapt(high, jnp.float32(0.0), cfg)) == pytest.approx(1e-3, rel=1e-6)
+    # scale 1 is the unscaled rule to the bit, on random KLs around the thresholds
+    kls = jax.random.uniform(jax.random.PRNGKey(0), (200,), minval=0.0, maxval=0.03)
+    for kl in np.asarray(kls):
+        a = kl_adapt(state, jnp.float32(kl), cfg)
+        b = kl_adapt(state, jnp.float32(kl), cfg, jnp.float32(1.0))
+        assert lr(a) == lr(b)
+
+
+def dataclasses_replace(cfg, **kw):
+    import dataclasses
+    return dataclasses.replace(cfg, **kw)

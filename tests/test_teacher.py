@@ -117,3 +117,20 @@ def test_teacher_flags_are_validated():
                        (dict(teacher_samples=10, teacher_batch=256), "--teacher-samples")):
         with pytest.raises(ValueError, match=match):
             TrainConfig(**bad).validate()
+
+
+def test_the_kl_scale_reaches_the_compiled_step_size_rule(trainers):
+    """``update_chunk(..., kl_scale)``: the adaptive rule's KL target times kl_scale, a traced value.
+    A tiny target (every minibatch's KL above it but the first's) lowers the step size by 0.9 per
+    minibatch, a huge one raises it by 1.1 (up to lr_max)."""
+    _, _, without = trainers
+    key = jax.random.PRNGKey(5)
+    n_mb = PPO.epochs * PPO.minibatches
+    _, m_lo = without.update_chunk(without.init(key), 2, None, 1e-9)
+    _, m_hi = without.update_chunk(without.init(key), 2, None, 1e9)
+    lr0 = PPO.lr
+    # an update's first minibatch sees the rollout's own policy: KL exactly 0, below any target (x 1.1)
+    per_update = 1.1 * 0.9 ** (n_mb - 1)
+    np.testing.assert_allclose(np.asarray(m_lo["lr"]), [lr0 * per_update, lr0 * per_update ** 2], rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(m_hi["lr"]), [lr0 * 1.1 ** n_mb, min(PPO.lr_max, lr0 * 1.1 ** (2 * n_mb))],
+                               rtol=1e-5)

@@ -477,3 +477,40 @@ def test_a_run_saved_before_the_stall_clock_resumes_with_the_clock_restarted(tmp
     chex.assert_trees_all_equal(back.env_state.pos, runner.env_state.pos)
     resumed = train(TrainConfig(**TINY, total_steps=48, resume=str(run)))
     assert checkpoint.load(resumed).meta["agent_steps"] == 48
+
+
+def test_final_kl_anneal_schedule_and_run(tmp_path):
+    """--final-kl-anneal: the KL target is the spec's until the last fraction of the budget, then falls
+    linearly to --final-kl-scale times it; a run logs it and its step size follows it down."""
+    from lstp_jax.train import kl_scale_at
+    cfg = TrainConfig(total_steps=1000, final_kl_anneal=0.2, final_kl_scale=0.1)
+    assert [kl_scale_at(cfg, s) for s in (0, 799, 800)] == [1.0, 1.0, 1.0]
+    assert kl_scale_at(cfg, 900) == pytest.approx(0.55) and kl_scale_at(cfg, 1000) == pytest.approx(0.1)
+    assert kl_scale_at(cfg, 5000) == pytest.approx(0.1) and kl_scale_at(TrainConfig(total_steps=1000), 990) == 1.0
+    with pytest.raises(ValueError, match="final_kl_anneal"):
+        TrainConfig(final_kl_anneal=1.5).validate()
+    with pytest.raises(ValueError, match="final_kl_scale"):
+        TrainConfig(final_kl_scale=0.0).validate()
+    # a run without the anneal, branched at update 3 (scripts/branch_run.py) and resumed with it: the
+    # branch repeats the run until the anneal starts (update 4 starts at 48 of 96 agent-steps), logs the
+    # target (the constant before), and then anneals it
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
+    from branch_run import branch
+    steps = 6 * 16
+    orig = train(TrainConfig(**TINY, total_steps=steps, out=str(tmp_path / "orig")))
+    assert "target_kl" not in (orig / "metrics.csv").read_text().splitlines()[0].split(",")
+    ck = branch(orig, tmp_path / "br", at_steps=50)
+    assert ck.name == "step_000000003"
+    with pytest.raises(FileExistsError):
+        branch(orig, tmp_path / "br", at_steps=50)
+    br = train(TrainConfig(**TINY, total_steps=steps, final_kl_anneal=0.5, final_kl_scale=0.1,
+                           resume=str(tmp_path / "br")))
+    head, *rows = [r.split(",") for r in (br / "metrics.csv").read_text().splitlines()]
+    o_head, *o_rows = [r.split(",") for r in (orig / "metrics.csv").read_text().splitlines()]
+    tk = [float(r[head.index("target_kl")]) for r in rows]
+    target = TINY["ppo"].target_kl
+    assert tk[:4] == pytest.approx([target] * 4) and tk[4:] == pytest.approx([target * (1 - 0.9 * 1 / 3),
+                                                                               target * (1 - 0.9 * 2 / 3)])
+    loss = lambda rs, h: [r[h.index("loss")] for r in rs]  # noqa: E731
+    assert loss(rows, head)[:4] == loss(o_rows, o_head)[:4]  # the same training until the anneal starts
+    assert "# from step_000000003" in (br / "command.txt").read_text()
