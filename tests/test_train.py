@@ -487,9 +487,9 @@ def test_final_kl_anneal_schedule_and_run(tmp_path):
     assert [kl_scale_at(cfg, s) for s in (0, 799, 800)] == [1.0, 1.0, 1.0]
     assert kl_scale_at(cfg, 900) == pytest.approx(0.55) and kl_scale_at(cfg, 1000) == pytest.approx(0.1)
     assert kl_scale_at(cfg, 5000) == pytest.approx(0.1) and kl_scale_at(TrainConfig(total_steps=1000), 990) == 1.0
-    with pytest.raises(ValueError, match="final_kl_anneal"):
+    with pytest.raises(ValueError, match="final-kl-anneal"):
         TrainConfig(final_kl_anneal=1.5).validate()
-    with pytest.raises(ValueError, match="final_kl_scale"):
+    with pytest.raises(ValueError, match="final-kl-scale"):
         TrainConfig(final_kl_scale=0.0).validate()
     # a run without the anneal, branched at update 3 (scripts/branch_run.py) and resumed with it: the
     # branch repeats the run until the anneal starts (update 4 starts at 48 of 96 agent-steps), logs the
@@ -497,7 +497,7 @@ def test_final_kl_anneal_schedule_and_run(tmp_path):
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
     from branch_run import branch
     steps = 6 * 16
-    orig = train(TrainConfig(**TINY, total_steps=steps, out=str(tmp_path / "orig")))
+    orig = train(TrainConfig(**TINY, total_steps=steps, keep_checkpoints=0, out=str(tmp_path / "orig")))
     assert "target_kl" not in (orig / "metrics.csv").read_text().splitlines()[0].split(",")
     ck = branch(orig, tmp_path / "br", at_steps=50)
     assert ck.name == "step_000000003"
