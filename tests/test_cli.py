@@ -44,6 +44,7 @@ COMMANDS = {
     "python scripts/frontier.py": "scripts/frontier.py:FrontierConfig",
     "python scripts/bottleneck_outcomes.py": "scripts/bottleneck_outcomes.py:BottleneckConfig",
     "python scripts/trap_escape_probe.py": "scripts/trap_escape_probe.py:ProbeConfig",
+    "python scripts/branch_run.py": "scripts/branch_run.py:BranchConfig",
 }
 CONFIGS = list(COMMANDS.values())
 POSITIONAL = {"checkpoint", "policies", "run", "runs", "dest", "folders", "files"}  # fields given without a flag
