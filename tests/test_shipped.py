@@ -18,15 +18,17 @@ ROOT = Path(__file__).resolve().parents[1] / "checkpoints"
 SHIPPED = {"lstp": ("lstp", "hs"), "lstp-a14": ("lstp", "hs"), "lstp-recipe-s0": ("lstp", "hs"),
            "lstp-a18": ("lstp", "hs"), "lstp-a18-s1": ("lstp", "hs"),
            "lstp-ppo": ("lstp", "hs"), "lstp-ppo-s1": ("lstp", "hs"), "lstp-swap": ("lstp", "hs"), "gru": ("gru", "hs"),
-           "linear": ("linear", "hs"), "cnn": ("cnn", "conventional"), "lstp-conventional": ("lstp", "conventional")}
-PRE_CHECKSUM = {"gru", "linear", "cnn", "lstp-conventional"}
+           "linear": ("linear", "hs"), "cnn": ("cnn", "conventional"), "lstp-conventional": ("lstp", "conventional"),
+           "lstp-conventional-a5": ("lstp", "conventional")}
+PRE_CHECKSUM = {"gru", "linear", "cnn", "lstp-conventional-a5"}
 PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, as the loader before
     # orbax's CheckpointManager (hand-written retention and renames) returned them
     "cnn": ("ea3ec46dfd4fb831244355ed00953d17bd06cde42750a31788053cd118455d16", 291941),
     "gru": ("b142a0f0ea98e079593801d72ce0bc18a0912bb62550b0e30c8c5fb29f403449", 1087621),
     "linear": ("ab01e5535b71dd6c58f0e3b612e075a9623891b23b90f00cc667bd444c969c32", 758405),
     "lstp-a14": ("d16b8e929f2fdb37a37ec7b73281cb39fb435cd6def32887c29fd73ea0806f70", 1350789),  # was checkpoints/lstp
-    "lstp-conventional": ("16ae44015da5ad196aa642682bae28a384f41ece79aea14821a7987911758694", 1350789),
+    # session 5's conventional-reward run (checkpoints/lstp-conventional until session 26)
+    "lstp-conventional-a5": ("16ae44015da5ad196aa642682bae28a384f41ece79aea14821a7987911758694", 1350789),
     # shipped after the change (attempt 15), digest from the CheckpointManager-era loader
     "lstp-swap": ("69c147e49875e98067c975711b87ce88a0cb53365d6228b43b7cdbb61f82ab51", 1350789),
     # attempt 16 (session 7): the pure-PPO recipe's two runs from scratch (checkpoints/lstp and
@@ -41,6 +43,8 @@ PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, a
     # parameters: the stall input's kernel row), seeds 1 and 0, final checkpoints
     "lstp": ("d740df438f5f8c62a5e17b00ccc86be95acf02e8414e5c15e9a79d0ff15fb4fe", 1351045),
     "lstp-recipe-s0": ("87d9203ed4909dc46d75275c43700756630d5b222c556b2de436b67a9b62cdaa", 1351045),
+    # attempt 37 (session 26): the recipe with the conventional obstacle reward, seed 0, final checkpoint
+    "lstp-conventional": ("3f5443fdbf62f0f1b4186fcd4b1ac8b0898cd9af5cde6ca44e3bc1b7d54c8dde", 1351045),
 }
 
 
