@@ -13,6 +13,7 @@ that flag would have given from scratch, and RUN's own continuation is its paire
 """
 from __future__ import annotations
 
+import csv
 import re
 import shutil
 import sys
@@ -60,11 +61,11 @@ def branch(run: str | Path, dest: str | Path, at_steps: int) -> Path:
     (dest / "command.txt").write_text(cmd + f"python scripts/branch_run.py {run} {dest} --at-steps {at_steps}"
                                             f"  # from {ck.name}\n")
     with open(run / "metrics.csv", newline="") as f:
-        keys = tuple(f.readline().strip().split(","))
+        keys = tuple(next(csv.reader(f)))
     write_metrics(dest / "metrics.csv", metrics_rows(run / "metrics.csv", update), keys)
     if (run / "curriculum.log").is_file():  # the stage changes up to the branch point
         kept = [ln for ln in (run / "curriculum.log").read_text().splitlines()
-                if not (m := re.search(r"at update (\d+)", ln)) or "warm start" in ln or int(m.group(1)) <= update]
+                if not (m := re.search(r"at update (\d+)", ln)) or int(m.group(1)) <= update]
         (dest / "curriculum.log").write_text("".join(ln + "\n" for ln in kept))
     return ck
 

@@ -1,6 +1,8 @@
 """GAE against a numpy reference; PPO loss terms against hand-computed values."""
+import dataclasses
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -98,7 +100,6 @@ def test_ppo_config_validation():
 def test_kl_adaptive_rule_and_its_scaled_target():
     """SPEC §8's rule: lr x 0.9 above 1.5 target, x 1.1 below 0.5 target, clipped to [lr_min, lr_max];
     a scale multiplies both thresholds (the trainer's final anneal)."""
-    import jax
     from lstp_jax.ppo import kl_adapt, make_optimizer
     cfg = PPOConfig(lr=1e-4, target_kl=0.01, lr_min=1e-5, lr_max=1e-3)
     state = make_optimizer(cfg).init({"w": jnp.zeros(3)})
@@ -108,9 +109,9 @@ def test_kl_adaptive_rule_and_its_scaled_target():
         got = lr(kl_adapt(state, jnp.float32(kl), cfg, jnp.float32(scale)))
         assert got == pytest.approx(want, rel=1e-6), (kl, scale)
     # the floor and the ceiling
-    low = make_optimizer(dataclasses_replace(cfg, lr=1e-5)).init({"w": jnp.zeros(3)})
+    low = make_optimizer(dataclasses.replace(cfg, lr=1e-5)).init({"w": jnp.zeros(3)})
     assert lr(kl_adapt(low, jnp.float32(1.0), cfg)) == pytest.approx(1e-5, rel=1e-6)
-    high = make_optimizer(dataclasses_replace(cfg, lr=1e-3)).init({"w": jnp.zeros(3)})
+    high = make_optimizer(dataclasses.replace(cfg, lr=1e-3)).init({"w": jnp.zeros(3)})
     assert lr(kl_adapt(high, jnp.float32(0.0), cfg)) == pytest.approx(1e-3, rel=1e-6)
     # scale 1 is the unscaled rule to the bit, on random KLs around the thresholds
     kls = jax.random.uniform(jax.random.PRNGKey(0), (200,), minval=0.0, maxval=0.03)
@@ -118,8 +119,3 @@ def test_kl_adaptive_rule_and_its_scaled_target():
         a = kl_adapt(state, jnp.float32(kl), cfg)
         b = kl_adapt(state, jnp.float32(kl), cfg, jnp.float32(1.0))
         assert lr(a) == lr(b)
-
-
-def dataclasses_replace(cfg, **kw):
-    import dataclasses
-    return dataclasses.replace(cfg, **kw)

@@ -481,7 +481,8 @@ def test_a_run_saved_before_the_stall_clock_resumes_with_the_clock_restarted(tmp
 
 def test_final_kl_anneal_schedule_and_run(tmp_path):
     """--final-kl-anneal: the KL target is the spec's until the last fraction of the budget, then falls
-    linearly to --final-kl-scale times it; a run logs it and its step size follows it down."""
+    linearly to --final-kl-scale times it; a branch resumed with it repeats its run until the anneal
+    starts and logs the target (that the compiled rule follows it: test_teacher's kl_scale test)."""
     from lstp_jax.train import kl_scale_at
     cfg = TrainConfig(total_steps=1000, final_kl_anneal=0.2, final_kl_scale=0.1)
     assert [kl_scale_at(cfg, s) for s in (0, 799, 800)] == [1.0, 1.0, 1.0]
