@@ -45,6 +45,7 @@ COMMANDS = {
     "python scripts/bottleneck_outcomes.py": "scripts/bottleneck_outcomes.py:BottleneckConfig",
     "python scripts/trap_escape_probe.py": "scripts/trap_escape_probe.py:ProbeConfig",
     "python scripts/branch_run.py": "scripts/branch_run.py:BranchConfig",
+    "python scripts/finals_table.py": "scripts/finals_table.py:FinalsTableConfig",
 }
 CONFIGS = list(COMMANDS.values())
 POSITIONAL = {"checkpoint", "policies", "run", "runs", "dest", "folders", "files"}  # fields given without a flag

@@ -422,3 +422,32 @@ def test_frontier_reads_evaluations_and_measures_the_trade(tmp_path, capsys):
         read_results([tmp_path / "bad.json"], "table1")
     with pytest.raises(SystemExit, match="no table2-orig result"):
         read_results(files, "table2-orig")
+
+
+def test_finals_table_rows_columns_mean_and_errors(tmp_path, capsys):
+    """scripts/finals_table.py: one row per run folder, protocols in the log's order, the mean and SR
+    range over the rows (hand-made reports, closed form), and one-line errors for a missing file, a
+    file that is not a report and a policy measured twice on one protocol."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from finals_table import main, row_label
+    cells = {("r0", "table1"): (60.0, 30.0, 10.0), ("r1", "table1"): (70.0, 20.0, 10.0),
+             ("r0", "table1-orig"): (99.0, 1.0, 0.0)}
+    for (run, proto), (sr, cr, tr) in cells.items():
+        res = {"protocol": proto, "policy": "LSTP-Net", "path": f"runs/{run}/checkpoints/step_000000010",
+               "SR": sr, "CR": cr, "TR": tr, "trials": 100}
+        (tmp_path / f"eval_{run}_{proto}.json").write_text(json.dumps({"protocol": proto, "results": [res]}))
+    orca = {"protocol": "table1", "policy": "NH-ORCA", "path": None, "SR": 50.0, "CR": 50.0, "TR": 0.0, "trials": 100}
+    (tmp_path / "eval_orca_table1.json").write_text(json.dumps({"protocol": "table1", "results": [orca]}))
+    assert row_label({"path": "checkpoints/lstp", "policy": "x"}) == "lstp" and row_label(orca) == "NH-ORCA"
+    files = sorted(str(f) for f in tmp_path.glob("eval_*.json"))
+    assert main([*files, "--mean", "--json", str(tmp_path / "t.json")]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "| policy | `table1` SR / CR / TR % | `table1-orig` SR / CR / TR % |"
+    assert "| `r0` | 60.0 / 30.0 / 10.0 | 99.0 / 1.0 / 0.0 |" in out and "| `NH-ORCA` | 50.0 / 50.0 / 0.0 | - |" in out
+    assert out[-2] == "| mean | 60.0 / 33.3 / 6.7 | 99.0 / 1.0 / 0.0 |" and out[-1] == "| SR range | 50.0-70.0 | 99.0-99.0 |"
+    saved = json.loads((tmp_path / "t.json").read_text())
+    assert saved["mean"]["table1"]["rows"] == 3 and saved["rows"]["r1"]["table1"]["SR"] == 70.0
+    assert main([str(tmp_path / "missing.json")]) == 2 and "no such file" in capsys.readouterr().err
+    (tmp_path / "bad.json").write_text("{")
+    assert main([str(tmp_path / "bad.json")]) == 2 and "not an lstp_jax.evaluate --json report" in capsys.readouterr().err
+    assert main([files[0], files[0]]) == 2 and "already in" in capsys.readouterr().err
