@@ -2,6 +2,7 @@
 
     python benchmarks/train_throughput.py [--policies lstp gru linear cnn] [--preset single-30]
         [--num-envs 16] [--rollout-len 256] [--updates 2] [--baseline REV] [--json OUT] [--quick]
+        [--goal-progress distance_angle geodesic]
 
 For each policy: compile time of one update, then the mean wall time of ``--updates`` updates,
 split into the rollout (env + policy forward, measured alone) and the rest (GAE + 3 epochs x 8
@@ -10,7 +11,9 @@ minibatches of PPO). SPEC §8 settings by default (rollout 256, 3 epochs, 8 mini
 Each policy runs once per ``--compute-dtypes`` entry (float32, the exact path, and bfloat16,
 the trainer's mixed-precision default) in the same process, with the ratio between them.
 ``--baseline REV`` also times the networks of git revision REV (``networks_at``) just before the
-current code at each setting, and the ratio column becomes current / REV.
+current code at each setting, and the ratio column becomes current / REV. ``--goal-progress``
+times the goal term's measures side by side (``RewardConfig.progress``; ``geodesic`` adds the
+distance fields' cost to the rollout), the ratio then against the first.
 
 The *floor* column is what the network alone costs: XLA's FLOP count of one forward pass per
 rollout sample plus one forward+backward pass per sample and epoch, divided by this machine's
@@ -108,8 +111,10 @@ def networks_at(rev: str):
 
 
 def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, updates: int, rate: float,
-          compute_dtype: str = "float32", devices: int = 1, networks=None, code: str = "now") -> dict:
+          compute_dtype: str = "float32", devices: int = 1, networks=None, code: str = "now",
+          goal_progress: str = "distance_angle") -> dict:
     cfg = preset(preset_name)
+    cfg = dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, progress=goal_progress))
     env = NavEnv(cfg)
     build = networks.make_network if networks is not None else make_network
     net = build(policy, compute_dtype=compute_dtype, **network_kwargs(cfg))
@@ -139,6 +144,7 @@ def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, update
     floor_s = samples * (fwd + ppo.epochs * bwd) / rate
     return {
         "policy": policy, "code": code, "compute_dtype": compute_dtype, "devices": devices, "preset": preset_name,
+        "goal_progress": goal_progress,
         "num_envs": num_envs, "rollout_len": rollout_len,
         "samples_per_update": samples, "params": param_count(runner.params),
         "compile_s": first - per_update, "update_s": per_update, "rollout_s": per_rollout,
@@ -176,6 +182,9 @@ class TrainThroughputConfig:
     """write the results as JSON here"""
     quick: bool = False
     """rollout 64, 1 timed update"""
+    goal_progress: tuple[Literal["distance_angle", "distance", "geodesic"], ...] = ("distance_angle",)
+    """goal-term measures to time side by side (``RewardConfig.progress``; the ratio column is then
+    against the first)"""
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -186,13 +195,18 @@ def main(argv: list[str] | None = None) -> None:
     codes = [("now", None)] + (  # "now": the working tree, committed or not
         [(a.baseline, networks_at(a.baseline))] if a.baseline else [])
     # baseline and current one after the other for each setting, so that both see the same load
-    rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, rate, dt, d, mod, code)
-            for p in a.policies for d in a.devices for dt in a.compute_dtypes for code, mod in codes[::-1]]
+    rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, rate, dt, d, mod, code, gp)
+            for p in a.policies for d in a.devices for dt in a.compute_dtypes for gp in a.goal_progress
+            for code, mod in codes[::-1]]
+    key = lambda r: (r["policy"], r["compute_dtype"], r["devices"], r["goal_progress"])  # noqa: E731
     if a.baseline:
-        base = {(r["policy"], r["compute_dtype"], r["devices"]): r["agent_steps_per_s"] for r in rows
-                if r["code"] == a.baseline}
-        ref = lambda r: base[(r["policy"], r["compute_dtype"], r["devices"])]  # noqa: E731
+        base = {key(r): r["agent_steps_per_s"] for r in rows if r["code"] == a.baseline}
+        ref = lambda r: base[key(r)]  # noqa: E731
         ratio_head = f"x {a.baseline}"
+    elif len(a.goal_progress) > 1:
+        base = {key(r)[:3]: r["agent_steps_per_s"] for r in rows if r["goal_progress"] == a.goal_progress[0]}
+        ref = lambda r: base[key(r)[:3]]  # noqa: E731
+        ratio_head = f"x {a.goal_progress[0]}"
     else:
         base = {r["policy"]: r["agent_steps_per_s"] for r in rows
                 if r["compute_dtype"] == a.compute_dtypes[0] and r["devices"] == a.devices[0]}
@@ -204,11 +218,12 @@ def main(argv: list[str] | None = None) -> None:
     print(f"\nmachine: {platform.machine()} {os.cpu_count()} cores, jax {jax.__version__} "
           f"{jax.default_backend()}, measured matmul {rate / 1e9:.0f} GFLOP/s; preset {a.preset}, "
           f"{a.num_envs} envs x {a.rollout_len} steps, 3 epochs x 8 minibatches\n")
-    print("| policy | code | matmul dtype | devices | params | compile s | rollout s | update (GAE+SGD) s | agent-steps/s | "
-          f"{ratio_head} | float32 floor agent-steps/s | of floor | train MFLOP/sample |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| policy | code | goal term | matmul dtype | devices | params | compile s | rollout s | update (GAE+SGD) s | "
+          f"agent-steps/s | {ratio_head} | float32 floor agent-steps/s | of floor | train MFLOP/sample |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['policy']} | {r['code']} | {r['compute_dtype']} | {r['devices']} | {r['params']:,} | {r['compile_s']:.1f} | "
+        print(f"| {r['policy']} | {r['code']} | {r['goal_progress']} | {r['compute_dtype']} | {r['devices']} | {r['params']:,} | "
+              f"{r['compile_s']:.1f} | "
               f"{r['rollout_s']:.2f} | "
               f"{r['learn_s']:.2f} | {r['agent_steps_per_s']:,.0f} | {r['speedup']:.2f} | "
               f"{r['floor_agent_steps_per_s']:,.0f} | {100 * r['of_floor']:.0f} % | {r['train_flops_per_sample'] / 1e6:.1f} |")

@@ -352,19 +352,21 @@ def restore_runner(ckpt: Path, target: Any) -> Any:
     try:
         runner = _checkpointer().restore(ckpt.absolute() / "runner", shapes(target))
     except Exception as e:
-        legacy = _before_stall_clock(target)
-        try:  # a runner saved before the stall clock: restored as it was, then given a fresh clock
+        for drop_state, drop_obs in LEGACY_LAYOUTS:  # a runner saved before fields were added, newest first
+            legacy = _legacy_layout(target, drop_state, drop_obs)
             if legacy is None:
-                raise e
-            old = _checkpointer().restore(ckpt.absolute() / "runner", shapes(legacy))
-        except Exception:
-            _quiet_closed_loop()
-            raise CheckpointError(f"checkpoint {str(ckpt)!r}: runner state does not load into this "
-                                  f"configuration or code version ({type(e).__name__}: {_short(e)}); its policy "
-                                  f"parameters still load (lstp_jax.checkpoint.load, or --init-params to "
-                                  f"continue training from them)") from None
-        _check_sum(ckpt, read_meta(ckpt), "runner_sha256", jax.device_get(old), "runner")
-        return _with_stall_clock(old, target)
+                continue
+            try:
+                old = _checkpointer().restore(ckpt.absolute() / "runner", shapes(legacy))
+            except Exception:
+                continue
+            _check_sum(ckpt, read_meta(ckpt), "runner_sha256", jax.device_get(old), "runner")
+            return _with_added_fields(old, target)
+        _quiet_closed_loop()
+        raise CheckpointError(f"checkpoint {str(ckpt)!r}: runner state does not load into this "
+                              f"configuration or code version ({type(e).__name__}: {_short(e)}); its policy "
+                              f"parameters still load (lstp_jax.checkpoint.load, or --init-params to "
+                              f"continue training from them)") from None
     _check_sum(ckpt, read_meta(ckpt), "runner_sha256", jax.device_get(runner), "runner")
     return runner
 
@@ -373,6 +375,11 @@ STALL_CLOCK_FIELDS = ("best_dist", "stall")
 """The ``EnvState`` fields the stall clock added (session 23), beside ``Observation.stall``; a runner
 saved before them resumes with the clock restarted (``best_dist`` = the goal distance, ``stall`` = 0),
 as at a fresh start."""
+GEODESIC_FIELDS = ("geo_field", "geo_goal", "geo_wait")
+"""The ``EnvState`` fields of the geodesic goal term (session 27); a runner saved before them
+resumes with no field yet (``geo_goal`` at ``geodesic.NO_GOAL``: each agent's field is made at its next steps)."""
+LEGACY_LAYOUTS = ((GEODESIC_FIELDS, ()), (STALL_CLOCK_FIELDS + GEODESIC_FIELDS, ("stall",)))
+"""(``EnvState`` fields, ``Observation`` fields) absent from runners of older code, newest first."""
 
 
 @functools.lru_cache(maxsize=None)
@@ -388,27 +395,35 @@ def _strip(x: Any, drop: tuple[str, ...], name: str) -> Any:
     return _layout_without(name, fields)(**{k: getattr(x, k) for k in fields})
 
 
-def _before_stall_clock(target: Any) -> Any:
-    """``target`` (a ``ppo.RunnerState``) in the layout of a run saved before the stall clock (its
-    environment state without ``STALL_CLOCK_FIELDS``, its observation without ``stall``); None if
-    ``target`` has no such state."""
+def _legacy_layout(target: Any, drop_state: tuple[str, ...], drop_obs: tuple[str, ...]) -> Any:
+    """``target`` (a ``ppo.RunnerState``) in the layout of a run saved before ``drop_state`` /
+    ``drop_obs`` existed; None if ``target`` has no environment state with them."""
     es, obs = getattr(target, "env_state", None), getattr(target, "obs", None)
-    if es is None or obs is None or not all(hasattr(es, k) for k in STALL_CLOCK_FIELDS) or not hasattr(obs, "stall"):
+    if es is None or obs is None or not all(hasattr(es, k) for k in drop_state) or \
+            not all(hasattr(obs, k) for k in drop_obs):
         return None
-    return target.replace(env_state=_strip(es, STALL_CLOCK_FIELDS, "EnvStateBeforeStallClock"),
-                          obs=_strip(obs, ("stall",), "ObservationBeforeStallClock"))
+    tag = "Before" + "".join(k.title().replace("_", "") for k in drop_state)
+    return target.replace(env_state=_strip(es, drop_state, "EnvState" + tag),
+                          obs=_strip(obs, drop_obs, "Observation" + tag) if drop_obs else obs)
 
 
-def _with_stall_clock(old: Any, target: Any) -> Any:
-    """A runner restored in the layout before the stall clock, in ``target``'s, the clock restarted."""
+def _with_added_fields(old: Any, target: Any) -> Any:
+    """A runner restored in an older layout, in ``target``'s: the stall clock restarted, no geodesic
+    field yet (the values of a fresh start)."""
     import dataclasses as dc
-    es, obs = old.env_state, old.obs
+    es, obs, tes = old.env_state, old.obs, target.env_state
     kw = {f.name: getattr(es, f.name) for f in dc.fields(es)}
-    stall = np.zeros(np.shape(es.dist), np.asarray(target.env_state.stall).dtype)
-    kw.update(best_dist=np.asarray(es.dist), stall=stall)
+    lead = np.shape(es.dist)
+    if "stall" not in kw:
+        kw.update(best_dist=np.asarray(es.dist), stall=np.zeros(lead, np.asarray(tes.stall).dtype))
+    if "geo_field" not in kw:
+        kw.update(geo_field=np.zeros(np.shape(tes.geo_field), np.asarray(tes.geo_field).dtype),
+                  geo_goal=np.full(np.shape(tes.geo_goal), 1e9, np.asarray(tes.geo_goal).dtype),  # geodesic.NO_GOAL
+                  geo_wait=np.zeros(np.shape(tes.geo_wait), np.asarray(tes.geo_wait).dtype))
     okw = {f.name: getattr(obs, f.name) for f in dc.fields(obs)}
-    okw.update(stall=np.zeros(np.shape(es.dist), np.asarray(target.obs.stall).dtype))
-    return old.replace(env_state=type(target.env_state)(**kw), obs=type(target.obs)(**okw))
+    if "stall" not in okw:
+        okw.update(stall=np.zeros(lead, np.asarray(target.obs.stall).dtype))
+    return old.replace(env_state=type(tes)(**kw), obs=type(target.obs)(**okw))
 
 
 def tail(run: str | Path, last: int, skip: int = 0) -> list[Path]:

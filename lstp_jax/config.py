@@ -19,7 +19,7 @@ from typing import Any, Literal
 
 SHAPES = ("sphere", "cube", "capsule", "cylinder")
 """Obstacle shape names; their index is the integer shape id used in arrays."""
-PROGRESS_MEASURES = ("distance_angle", "distance")
+PROGRESS_MEASURES = ("distance_angle", "distance", "geodesic")
 """What the goal term may measure progress on (``RewardConfig.progress``)."""
 
 
@@ -114,9 +114,17 @@ class RewardConfig:
     (sum over k = 0..B-1 of g(k * beam spacing) = hs_weight_sum) and mirrored about the heading,
     so each side sums to ~hs_weight_sum and both to ~2 hs_weight_sum; two_sided: the whole kernel
     sums to hs_weight_sum (this project before the spec's correction)"""
-    progress: Literal["distance_angle", "distance"] = "distance_angle"
+    progress: Literal["distance_angle", "distance", "geodesic"] = "distance_angle"
     """the goal term w_goal * (m_prev - m_now) on m = ||[d, psi]|| (orig, SPEC §5: turning towards
-    the goal pays; d in m, psi in rad, d unclipped) or on m = d alone"""
+    the goal pays; d in m, psi in rad, d unclipped), on m = d alone, or (``geodesic``, not in the
+    paper; training only) on ||[g, psi_g]||: g the shortest collision-free way to the goal among the
+    static obstacles and psi_g the angle to the direction it leaves the robot, read from a distance
+    field (``lstp_jax.geodesic``); the spec's measure where the field has no value"""
+    geodesic_res: float = 0.1  # m, cell size of the geodesic field (``progress = "geodesic"``)
+    geodesic_margin: float = 1.0  # m, the field's grid covers the arena plus this on each side
+    geodesic_budget: int = 2
+    """geodesic fields computed per step, shared by a whole ``jax.vmap`` batch: an agent whose goal
+    changed waits for its field (rewarded on the spec's measure meanwhile) when more need one"""
     proximity_coef: float = 0.03
     proximity_distance: float = 1.0  # m, the proximity term applies below this min scan
     pass_coef: float = 0.0
@@ -323,6 +331,11 @@ class Config:
         need(rw.obstacle_reward in ("hs", "conventional"), "reward.obstacle_reward", rw.obstacle_reward,
              "'hs' or 'conventional'")
         need(rw.progress in PROGRESS_MEASURES, "reward.progress", rw.progress, ", ".join(PROGRESS_MEASURES))
+        pos(rw.geodesic_res, "reward.geodesic_res")
+        need(math.isfinite(rw.geodesic_margin) and rw.geodesic_margin >= 0, "reward.geodesic_margin",
+             rw.geodesic_margin, "a finite value >= 0 m")
+        need(isinstance(rw.geodesic_budget, int) and rw.geodesic_budget >= 1, "reward.geodesic_budget",
+             rw.geodesic_budget, "an integer >= 1")
         need(rw.hs_normalisation in ("one_sided", "two_sided"), "reward.hs_normalisation", rw.hs_normalisation,
              "one_sided, two_sided")
         pos(rw.arrival_radius, "reward.arrival_radius")

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from . import dynamics, reward as reward_mod, rng, sensor
+from . import dynamics, geodesic, reward as reward_mod, rng, sensor
 from .batching import cond_any, lazy_where
 from .config import Config, LidarConfig
 from .geometry import clearance, disk_gap, footprint_sdf, nearest_point
@@ -137,6 +137,12 @@ class EnvState:
     ep_steps: jax.Array  # (A,) steps of the current agent-episode
     best_dist: jax.Array  # (A,) the goal distance at the last stall-clock restart (``Observation.stall``)
     stall: jax.Array  # (A,) int32 steps since the goal distance last fell lidar.stall_progress below best_dist
+    # the goal term's geodesic fields (``reward.progress = "geodesic"``, training; ``lstp_jax.geodesic``),
+    # (A, 1, 1) otherwise: the field of each agent, the goal it is for (``geodesic.NO_GOAL``: none yet), the
+    # steps the agent has waited for a field of its current goal
+    geo_field: jax.Array  # (A, ny, nx) float32
+    geo_goal: jax.Array  # (A, 2)
+    geo_wait: jax.Array  # (A,) int32
 
 
 @struct.dataclass
@@ -185,6 +191,8 @@ class Moved:
     terminated: jax.Array  # (A,) bool
     clr: jax.Array  # (A,) clearance at the pose reached, m
     measure: jax.Array  # (A,) goal measure at the pose reached (before replay)
+    geo_measure: jax.Array  # (A,) the geodesic goal measure there (``geodesic.measure``; 0 when off)
+    geo_ok: jax.Array  # (A,) bool: it has a value (False when off)
     t: jax.Array  # () steps since the scene was drawn, this step included
     cmd: jax.Array  # (A, 2) the command applied (zero for inactive agents)
     k_scan: jax.Array  # key of the LiDAR noise
@@ -239,8 +247,37 @@ class NavEnv:
             goal=scene.goal, dist=dist, t=jnp.zeros((), jnp.int32), active=jnp.ones((a,), bool),
             collisions=jnp.zeros((a,), jnp.int32),
             buffer=init_buffer(snap, cfg.replay.buffer_len), ep_steps=jnp.zeros((a,), jnp.int32),
-            best_dist=dist, stall=jnp.zeros((a,), jnp.int32))
+            best_dist=dist, stall=jnp.zeros((a,), jnp.int32), **self._no_fields(a))
         return state, _observe(state, cfg.lidar, cfg.robot.dt)
+
+    @property
+    def geodesic_on(self) -> bool:
+        """Whether the goal term reads geodesic fields (``reward.progress``, training mode only)."""
+        return self.config.reward.progress == "geodesic" and self.config.episode.mode == "train"
+
+    def _no_fields(self, a: int) -> dict:
+        """The ``geo_*`` fields of a fresh start: no field yet (``_refresh_fields`` makes them)."""
+        ny, nx = geodesic.grid_of(self.config).shape if self.geodesic_on else (1, 1)  # orbax saves no empty arrays
+        return dict(geo_field=jnp.zeros((a, ny, nx), jnp.float32), geo_goal=jnp.full((a, 2), geodesic.NO_GOAL, jnp.float32),
+                    geo_wait=jnp.zeros((a,), jnp.int32))
+
+    def _refresh_fields(self, state: EnvState) -> EnvState:
+        """Geodesic fields for the agents whose goal changed, ``reward.geodesic_budget`` per step
+        (shared by a ``jax.vmap`` batch: ``geodesic.refresh``); the state unchanged when off."""
+        if not self.geodesic_on:
+            return state
+        field, goal, wait = geodesic.refresh(state.scene.obstacles, state.goal, state.geo_field, state.geo_goal,
+                                             state.geo_wait, self.config.reward.geodesic_budget,
+                                             geodesic.grid_of(self.config))
+        return state.replace(geo_field=field, geo_goal=goal, geo_wait=wait)
+
+    def _geo_measure(self, state: EnvState, pos: jax.Array, yaw: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """The geodesic goal measure of ``state``'s fields at a pose, and whether it has a value (its
+        field is for the current goal and the lookup hit); (zeros, False) when off."""
+        if not self.geodesic_on:
+            return jnp.zeros_like(yaw), jnp.zeros(yaw.shape, bool)
+        m, ok = geodesic.measure(state.geo_field, pos, yaw, geodesic.grid_of(self.config))
+        return m, ok & jnp.all(state.geo_goal == state.goal, axis=-1)
 
     def reset(self, key: jax.Array) -> tuple[EnvState, Observation]:
         k1, k2 = jax.random.split(key)
@@ -277,7 +314,7 @@ class NavEnv:
         info["invalid_action"] = bad
         if self.config.episode.mode == "train":
             state, obs = lazy_where(info["truncated"][0], self.reset, (state, obs), k_reset)
-        return state, obs, rew, done, info
+        return self._refresh_fields(state), obs, rew, done, info
 
     def debug_step(self, key: jax.Array, state: EnvState, action: jax.Array):
         """``step`` under ``jax.experimental.checkify``: returns ``(error, (state, obs, reward,
@@ -358,6 +395,7 @@ class NavEnv:
         dist = jnp.linalg.norm(state.goal - pos, axis=-1)
         heading = sensor.goal_features(pos, yaw, state.goal, cfg.lidar.goal_clip)[..., 1]
         measure = reward_mod.goal_measure(dist, heading, rw)  # at the pose reached, before replay
+        geo_measure, geo_ok = self._geo_measure(state, pos, yaw)
         arrived = active & (dist < rw.arrival_radius) & ~collided
         t = state.t + 1
         truncated = jnp.broadcast_to(t >= cfg.episode.max_steps, arrived.shape)
@@ -392,7 +430,8 @@ class NavEnv:
         return Moved(pos=pos, yaw=yaw, wheels=wheels, vel=vel, goal=state.goal, collisions=collisions,
                      restored=restored, respawned=respawned, new_goal=new_goal, back_frames=back_frames,
                      arrived=arrived, collided=collided, truncated=truncated, terminated=terminated,
-                     clr=clr, measure=measure, t=t, cmd=cmd, k_scan=k_scan, k_spawn=k_spawn, hit=hit)
+                     clr=clr, measure=measure, geo_measure=geo_measure, geo_ok=geo_ok, t=t, cmd=cmd, k_scan=k_scan,
+                     k_spawn=k_spawn, hit=hit)
 
     def _finish(self, state: EnvState, mid: Moved):
         """Steps 5-6 of ``step_core``: sense at the final poses, reward, replay-buffer write."""
@@ -418,7 +457,13 @@ class NavEnv:
         # 6. reward (scan-based terms only for agents whose pose was not reset)
         heading_prev = sensor.goal_features(state.pos, state.yaw, state.goal, cfg.lidar.goal_clip)[..., 1]
         measure_prev = reward_mod.goal_measure(state.dist, heading_prev, rw)
-        r = reward_mod.reward(measure_prev, mid.measure, z, mid.cmd[:, 1], arrived, collided, cfg.lidar, rw)
+        measure_now = mid.measure
+        if self.geodesic_on:  # both ends of the step on the geodesic measure where both have a value
+            geo_prev, ok_prev = self._geo_measure(state, state.pos, state.yaw)
+            both = ok_prev & mid.geo_ok
+            measure_prev = jnp.where(both, geo_prev, measure_prev)
+            measure_now = jnp.where(both, mid.geo_measure, measure_now)
+        r = reward_mod.reward(measure_prev, measure_now, z, mid.cmd[:, 1], arrived, collided, cfg.lidar, rw)
         if rw.pass_coef > 0:  # the optional right-hand passing norm (not on the arrival / collision steps)
             v_world = world_velocity(mid.vel, jnp.zeros_like(yaw), yaw)
             norm = reward_mod.passing_penalty(pos, yaw, v_world, rw)
@@ -449,7 +494,8 @@ class NavEnv:
         new_state = EnvState(scene=state.scene, pos=pos, yaw=yaw, wheels=mid.wheels, vel=mid.vel,
                              frames=frames, goal=goal, dist=dist_next, t=t, active=active_next,
                              collisions=mid.collisions, buffer=buffer, ep_steps=ep_steps,
-                             best_dist=best_dist, stall=stall)
+                             best_dist=best_dist, stall=stall, geo_field=state.geo_field, geo_goal=state.geo_goal,
+                             geo_wait=state.geo_wait)
         obs = _observe(new_state, cfg.lidar, rb.dt)
         done = terminated | truncated
         info["final_obs"] = obs

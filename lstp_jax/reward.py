@@ -27,8 +27,9 @@ def hs_weights(w_cmd: jax.Array, lidar: LidarConfig, rw: RewardConfig) -> jax.Ar
 
 
 def goal_measure(dist: jax.Array, heading: jax.Array, rw: RewardConfig) -> jax.Array:
-    """What the goal term measures progress on: ||[d, psi]|| (``distance_angle``) or d."""
-    if rw.progress == "distance_angle":
+    """What the goal term measures progress on: ||[d, psi]|| (``distance_angle``, and ``geodesic``
+    where the environment has no geodesic value: ``NavEnv._finish``) or d."""
+    if rw.progress in ("distance_angle", "geodesic"):
         return jnp.sqrt(dist ** 2 + heading ** 2)
     return dist
 

@@ -114,11 +114,13 @@ class TrainConfig:
     r_arrival: Optional[float] = None
     """the arrival reward (``RewardConfig.r_arrival``, SPEC §5: 2); None: the reward calibration's (2
     in every calibration). Not scaled by --step-reward-hz: it is paid once per arrival"""
-    goal_progress: Optional[Literal["distance_angle", "distance"]] = None
+    goal_progress: Optional[Literal["distance_angle", "distance", "geodesic"]] = None
     """what the goal term measures progress on (``RewardConfig.progress``): distance_angle, the norm of
     [goal distance, goal angle] (SPEC §5, the original code: turning towards the goal pays, turning
-    away costs), or distance alone (not in the paper: turning in place is free); None: the
-    calibration's (distance_angle in every calibration)"""
+    away costs), distance alone (not in the paper: turning in place is free), or geodesic (not in
+    the paper: the norm of [the shortest collision-free way to the goal, the angle to the direction
+    it leaves the robot], from a distance field over the static obstacles, ``lstp_jax.geodesic``:
+    a detour no longer costs); None: the calibration's (distance_angle in every calibration)"""
     collision_distance: Optional[float] = None
     """m, the clearance below which training counts a collision (``RewardConfig.collision_distance``,
     SPEC §5: 0.01); None: the calibration's (0.01 in every calibration). A larger value is a margin

@@ -11,7 +11,7 @@ import jax
 import numpy as np
 import pytest
 
-from lstp_jax import checkpoint
+from lstp_jax import checkpoint, geodesic
 from lstp_jax.ppo import PPOConfig
 from lstp_jax.train import TrainConfig, main, train
 
@@ -451,11 +451,13 @@ def test_stall_input_trains_evaluates_exports_and_runs_in_pybullet(tmp_path):
     assert np.shape(cmd) == (1, 2) and np.all(np.isfinite(np.asarray(cmd)))
 
 
-def test_a_run_saved_before_the_stall_clock_resumes_with_the_clock_restarted(tmp_path):
-    """A runner checkpoint in the layout before ``EnvState.best_dist`` / ``stall`` and
-    ``Observation.stall`` (the state of every run saved before session 23) restores, checksum
-    checked, with the clock restarted as at a fresh start, and ``--resume`` trains on from it
-    (``runs/a32-s3``, saved by the code before, restores the same way)."""
+@pytest.mark.parametrize("layout", [0, 1], ids=["before-geodesic", "before-stall-clock"])
+def test_a_run_saved_in_an_older_layout_resumes_with_fresh_added_fields(tmp_path, layout):
+    """A runner checkpoint in the layout before the geodesic fields (``EnvState.geo_*``, session 27)
+    or before the stall clock too (``EnvState.best_dist`` / ``stall``, ``Observation.stall``: every run
+    saved before session 23) restores, checksum checked, with the added fields as at a fresh start
+    (no field yet, the clock restarted), and ``--resume`` trains on from it (``runs/a32-s3``, saved
+    by the code before the clock, restored the same way)."""
     import jax.numpy as jnp
     from lstp_jax.train import _Stage
     cfg = TrainConfig(**TINY, total_steps=32, out=str(tmp_path / "old"))
@@ -463,16 +465,24 @@ def test_a_run_saved_before_the_stall_clock_resumes_with_the_clock_restarted(tmp
     ck = checkpoint.latest(run)
     target = _Stage(cfg, cfg.preset).trainer.init(jax.random.PRNGKey(0))
     runner = checkpoint.restore_runner(ck, target)
-    legacy = checkpoint._before_stall_clock(runner)
-    assert not hasattr(legacy.env_state, "stall") and not hasattr(legacy.obs, "stall")
-    assert len(jax.tree.leaves(legacy)) == len(jax.tree.leaves(runner)) - 3
+    drop_state, drop_obs = checkpoint.LEGACY_LAYOUTS[layout]
+    legacy = checkpoint._legacy_layout(runner, drop_state, drop_obs)
+    assert not any(hasattr(legacy.env_state, k) for k in drop_state)
+    assert hasattr(legacy.obs, "stall") == (layout == 0)
+    assert len(jax.tree.leaves(legacy)) == len(jax.tree.leaves(runner)) - len(drop_state) - len(drop_obs)
     meta = {k: v for k, v in checkpoint.read_meta(ck).items() if not k.endswith("_sha256")}
     checkpoint.save(run, meta["update"], checkpoint.load(run).params, legacy, meta, keep=0)
     back = checkpoint.restore_runner(checkpoint.latest(run), target)
-    np.testing.assert_array_equal(back.env_state.best_dist, runner.env_state.dist)
-    np.testing.assert_array_equal(back.env_state.stall, jnp.zeros_like(runner.env_state.stall))
-    np.testing.assert_array_equal(back.obs.stall, jnp.zeros_like(runner.obs.stall))
+    if layout == 1:
+        np.testing.assert_array_equal(back.env_state.best_dist, runner.env_state.dist)
+        np.testing.assert_array_equal(back.env_state.stall, jnp.zeros_like(runner.env_state.stall))
+        np.testing.assert_array_equal(back.obs.stall, jnp.zeros_like(runner.obs.stall))
+    else:  # the clock kept
+        np.testing.assert_array_equal(back.env_state.stall, runner.env_state.stall)
     assert back.obs.stall.dtype == runner.obs.stall.dtype and back.env_state.stall.dtype == runner.env_state.stall.dtype
+    assert np.all(back.env_state.geo_goal == geodesic.NO_GOAL)
+    assert back.env_state.geo_field.shape == runner.env_state.geo_field.shape
+    assert jax.tree.structure(back) == jax.tree.structure(runner)
     chex.assert_trees_all_equal(back.params, runner.params)
     chex.assert_trees_all_equal(back.env_state.pos, runner.env_state.pos)
     resumed = train(TrainConfig(**TINY, total_steps=48, resume=str(run)))
