@@ -1,7 +1,7 @@
 """Learning curves of shipped checkpoints, with their warm-start lineage joined, to one PNG.
 
-    python scripts/plot_learning_curves.py checkpoints/lstp checkpoints/linear checkpoints/gru \
-        checkpoints/cnn checkpoints/lstp-conventional-a5 --out docs/learning_curves.png
+    python scripts/plot_learning_curves.py checkpoints/lstp checkpoints/linear-a7 checkpoints/gru-a7 \
+        checkpoints/cnn-a7 checkpoints/lstp-conventional-a5 --out docs/learning_curves.png
 
 A shipped folder's ``metrics.csv`` covers its last training command; a warm start
 (``--init-params``) left its source's rows beside it as ``warm_start_<run>_metrics.csv``. They are

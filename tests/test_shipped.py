@@ -17,15 +17,21 @@ from lstp_jax.networks import command_from_action, state_dim
 ROOT = Path(__file__).resolve().parents[1] / "checkpoints"
 SHIPPED = {"lstp": ("lstp", "hs"), "lstp-a14": ("lstp", "hs"), "lstp-recipe-s0": ("lstp", "hs"),
            "lstp-a18": ("lstp", "hs"), "lstp-a18-s1": ("lstp", "hs"),
-           "lstp-ppo": ("lstp", "hs"), "lstp-ppo-s1": ("lstp", "hs"), "lstp-swap": ("lstp", "hs"), "gru": ("gru", "hs"),
-           "linear": ("linear", "hs"), "cnn": ("cnn", "conventional"), "lstp-conventional": ("lstp", "conventional"),
-           "lstp-conventional-a5": ("lstp", "conventional")}
-PRE_CHECKSUM = {"gru", "linear", "cnn", "lstp-conventional-a5"}
+           "lstp-ppo": ("lstp", "hs"), "lstp-ppo-s1": ("lstp", "hs"), "lstp-swap": ("lstp", "hs"),
+           "gru": ("gru", "hs"), "cnn": ("cnn", "hs"),
+           "gru-a7": ("gru", "hs"), "linear-a7": ("linear", "hs"), "cnn-a7": ("cnn", "conventional"),
+           "lstp-conventional": ("lstp", "conventional"), "lstp-conventional-a5": ("lstp", "conventional")}
+PRE_CHECKSUM = {"gru-a7", "linear-a7", "cnn-a7", "lstp-conventional-a5"}
 PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, as the loader before
-    # orbax's CheckpointManager (hand-written retention and renames) returned them
-    "cnn": ("ea3ec46dfd4fb831244355ed00953d17bd06cde42750a31788053cd118455d16", 291941),
-    "gru": ("b142a0f0ea98e079593801d72ce0bc18a0912bb62550b0e30c8c5fb29f403449", 1087621),
-    "linear": ("ab01e5535b71dd6c58f0e3b612e075a9623891b23b90f00cc667bd444c969c32", 758405),
+    # orbax's CheckpointManager (hand-written retention and renames) returned them; attempt 7's
+    # comparison networks (session 3; checkpoints/cnn, gru and linear until session 27)
+    "cnn-a7": ("ea3ec46dfd4fb831244355ed00953d17bd06cde42750a31788053cd118455d16", 291941),
+    "gru-a7": ("b142a0f0ea98e079593801d72ce0bc18a0912bb62550b0e30c8c5fb29f403449", 1087621),
+    "linear-a7": ("ab01e5535b71dd6c58f0e3b612e075a9623891b23b90f00cc667bd444c969c32", 758405),
+    # attempt 39 (session 27): the comparison networks on the lstp-nav recipe, seed 0, final checkpoints
+    # (the log-scale scan and the stall clock: one more state input each)
+    "gru": ("51620c21a967a63e8beeb5d03663a44e4cb905c1d57abc311f068d1ad648cdc7", 1087877),
+    "cnn": ("95539bad8c6553f3e20367665a13957487057c91ebda58edab8804a89dc46514", 292069),
     "lstp-a14": ("d16b8e929f2fdb37a37ec7b73281cb39fb435cd6def32887c29fd73ea0806f70", 1350789),  # was checkpoints/lstp
     # session 5's conventional-reward run (checkpoints/lstp-conventional until session 26)
     "lstp-conventional-a5": ("16ae44015da5ad196aa642682bae28a384f41ece79aea14821a7987911758694", 1350789),
