@@ -1,13 +1,14 @@
 """The training log's finals table from ``lstp_jax.evaluate --json`` files: one row per policy,
 one column per protocol (SR / CR / TR %), and with ``--mean`` the mean and SR range over the rows.
 
-    python scripts/finals_table.py docs/attempt37/final/*.json [--mean] [--json OUT]
+    python scripts/finals_table.py docs/attempt37/final/*.json [--mean] [--intervals] [--json OUT]
 
 Each file is one ``python -m lstp_jax.evaluate ... --json`` report; every policy in it becomes a
 row, labelled by its run folder (the name before ``/checkpoints/`` or ``/step_``) or by its
 ``policy`` label. The columns are the protocols met, in the order ``table1``, ``table2``,
-``table2-orig``, ``table1-orig``, then any other. A policy measured twice on one protocol (two
-files) is an error: the table would have to pick one.
+``table2-orig``, ``table1-orig``, then any other; ``--intervals`` adds each rate's 95 % Wilson
+interval from the report. A policy measured twice on one protocol (two files) is an error: the
+table would have to pick one.
 """
 from __future__ import annotations
 
@@ -35,6 +36,8 @@ class FinalsTableConfig:
     """``lstp_jax.evaluate --json`` reports"""
     mean: bool = False
     """add the mean over the rows of each protocol (SR / CR / TR) and the rows' SR range"""
+    intervals: bool = False
+    """print each rate with its 95 % Wilson interval (the report's ``SR_ci`` / ``CR_ci`` / ``TR_ci``)"""
     json: Optional[str] = None
     """also write the table as JSON here"""
 
@@ -70,7 +73,9 @@ def collect(files: tuple[str, ...]) -> dict[str, dict[str, dict]]:
             if protocol in cells:
                 raise ValueError(f"{f}: {label} on {protocol} is already in {cells[protocol]['file']}")
             cells[protocol] = dict(SR=float(r["SR"]), CR=float(r["CR"]), TR=float(r["TR"]),
-                                   trials=int(r["trials"]), file=f)
+                                   trials=int(r["trials"]), file=f,
+                                   **{f"{k}_ci": [float(x) for x in r[f"{k}_ci"]] for k in ("SR", "CR", "TR")
+                                      if f"{k}_ci" in r})
     return table
 
 
@@ -89,16 +94,22 @@ def summary(table: dict[str, dict[str, dict]], protos: list[str]) -> dict[str, d
     return out
 
 
-def markdown(table: dict[str, dict[str, dict]], mean: bool) -> str:
+def _with_intervals(**c) -> str:
+    ci = lambda k: f" [{c[k + '_ci'][0]:.1f}, {c[k + '_ci'][1]:.1f}]" if k + "_ci" in c else ""  # noqa: E731
+    return " / ".join(f"{c[k]:.1f}{ci(k)}" for k in ("SR", "CR", "TR"))
+
+
+def markdown(table: dict[str, dict[str, dict]], mean: bool, intervals: bool = False) -> str:
     protos = protocols(table)
-    fmt = "{SR:.1f} / {CR:.1f} / {TR:.1f}".format
+    plain = "{SR:.1f} / {CR:.1f} / {TR:.1f}".format
+    fmt = _with_intervals if intervals else plain
     lines = ["| policy | " + " | ".join(f"`{p}` SR / CR / TR %" for p in protos) + " |",
              "|---|" + "---|" * len(protos)]
     for label, cells in table.items():
         lines.append(f"| `{label}` | " + " | ".join(fmt(**cells[p]) if p in cells else "-" for p in protos) + " |")
     if mean and table:
         s = summary(table, protos)
-        lines.append("| mean | " + " | ".join(fmt(**s[p]) for p in protos) + " |")
+        lines.append("| mean | " + " | ".join(plain(**s[p]) for p in protos) + " |")
         lines.append("| SR range | " + " | ".join(f"{s[p]['SR_min']:.1f}-{s[p]['SR_max']:.1f}" for p in protos) + " |")
     return "\n".join(lines)
 
@@ -113,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     if not table:
         print("error: the reports hold no results", file=sys.stderr)
         return 2
-    print(markdown(table, cfg.mean))
+    print(markdown(table, cfg.mean, cfg.intervals))
     if cfg.json:
         protos = protocols(table)
         Path(cfg.json).write_text(json.dumps({"rows": table, "mean": summary(table, protos) if cfg.mean else None},

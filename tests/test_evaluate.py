@@ -447,6 +447,12 @@ def test_finals_table_rows_columns_mean_and_errors(tmp_path, capsys):
     assert out[-2] == "| mean | 60.0 / 33.3 / 6.7 | 99.0 / 1.0 / 0.0 |" and out[-1] == "| SR range | 50.0-70.0 | 99.0-99.0 |"
     saved = json.loads((tmp_path / "t.json").read_text())
     assert saved["mean"]["table1"]["rows"] == 3 and saved["rows"]["r1"]["table1"]["SR"] == 70.0
+    # with the reports' Wilson intervals (where a report has them)
+    res = {"protocol": "table2", "policy": "x", "path": "runs/r2/checkpoints/step_000000001", "SR": 50.0, "CR": 25.0,
+           "TR": 25.0, "trials": 100, "SR_ci": [40.4, 59.6], "CR_ci": [17.6, 34.3], "TR_ci": [17.6, 34.3]}
+    (tmp_path / "ci.json").write_text(json.dumps({"results": [res]}))
+    assert main([str(tmp_path / "ci.json"), "--intervals"]) == 0
+    assert "| `r2` | 50.0 [40.4, 59.6] / 25.0 [17.6, 34.3] / 25.0 [17.6, 34.3] |" in capsys.readouterr().out
     assert main([str(tmp_path / "missing.json")]) == 2 and "no such file" in capsys.readouterr().err
     (tmp_path / "bad.json").write_text("{")
     assert main([str(tmp_path / "bad.json")]) == 2 and "not an lstp_jax.evaluate --json report" in capsys.readouterr().err
