@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1] / "checkpoints"
 SHIPPED = {"lstp": ("lstp", "hs"), "lstp-a14": ("lstp", "hs"), "lstp-recipe-s0": ("lstp", "hs"),
            "lstp-a18": ("lstp", "hs"), "lstp-a18-s1": ("lstp", "hs"),
            "lstp-ppo": ("lstp", "hs"), "lstp-ppo-s1": ("lstp", "hs"), "lstp-swap": ("lstp", "hs"),
-           "gru": ("gru", "hs"), "cnn": ("cnn", "hs"),
+           "gru": ("gru", "hs"), "cnn": ("cnn", "hs"), "linear": ("linear", "hs"),
            "gru-a7": ("gru", "hs"), "linear-a7": ("linear", "hs"), "cnn-a7": ("cnn", "conventional"),
            "lstp-conventional": ("lstp", "conventional"), "lstp-conventional-a5": ("lstp", "conventional")}
 PRE_CHECKSUM = {"gru-a7", "linear-a7", "cnn-a7", "lstp-conventional-a5"}
@@ -32,6 +32,7 @@ PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, a
     # (the log-scale scan and the stall clock: one more state input each)
     "gru": ("51620c21a967a63e8beeb5d03663a44e4cb905c1d57abc311f068d1ad648cdc7", 1087877),
     "cnn": ("95539bad8c6553f3e20367665a13957487057c91ebda58edab8804a89dc46514", 292069),
+    "linear": ("58921426eea29c0200e5064badd2fb8ff57ba714ab4fc16258d9377c253134cd", 758661),
     "lstp-a14": ("d16b8e929f2fdb37a37ec7b73281cb39fb435cd6def32887c29fd73ea0806f70", 1350789),  # was checkpoints/lstp
     # session 5's conventional-reward run (checkpoints/lstp-conventional until session 26)
     "lstp-conventional-a5": ("16ae44015da5ad196aa642682bae28a384f41ece79aea14821a7987911758694", 1350789),
