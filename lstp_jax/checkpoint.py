@@ -411,6 +411,8 @@ def _with_added_fields(old: Any, target: Any) -> Any:
     """A runner restored in an older layout, in ``target``'s: the stall clock restarted, no geodesic
     field yet (the values of a fresh start)."""
     import dataclasses as dc
+
+    from .geodesic import NO_GOAL
     es, obs, tes = old.env_state, old.obs, target.env_state
     kw = {f.name: getattr(es, f.name) for f in dc.fields(es)}
     lead = np.shape(es.dist)
@@ -418,7 +420,7 @@ def _with_added_fields(old: Any, target: Any) -> Any:
         kw.update(best_dist=np.asarray(es.dist), stall=np.zeros(lead, np.asarray(tes.stall).dtype))
     if "geo_field" not in kw:
         kw.update(geo_field=np.zeros(np.shape(tes.geo_field), np.asarray(tes.geo_field).dtype),
-                  geo_goal=np.full(np.shape(tes.geo_goal), 1e9, np.asarray(tes.geo_goal).dtype),  # geodesic.NO_GOAL
+                  geo_goal=np.full(np.shape(tes.geo_goal), NO_GOAL, np.asarray(tes.geo_goal).dtype),
                   geo_wait=np.zeros(np.shape(tes.geo_wait), np.asarray(tes.geo_wait).dtype))
     okw = {f.name: getattr(obs, f.name) for f in dc.fields(obs)}
     if "stall" not in okw:

@@ -332,8 +332,7 @@ class Config:
              "'hs' or 'conventional'")
         need(rw.progress in PROGRESS_MEASURES, "reward.progress", rw.progress, ", ".join(PROGRESS_MEASURES))
         pos(rw.geodesic_res, "reward.geodesic_res")
-        need(math.isfinite(rw.geodesic_margin) and rw.geodesic_margin >= 0, "reward.geodesic_margin",
-             rw.geodesic_margin, "a finite value >= 0 m")
+        nonneg(rw.geodesic_margin, "reward.geodesic_margin")
         need(isinstance(rw.geodesic_budget, int) and rw.geodesic_budget >= 1, "reward.geodesic_budget",
              rw.geodesic_budget, "an integer >= 1")
         need(rw.hs_normalisation in ("one_sided", "two_sided"), "reward.hs_normalisation", rw.hs_normalisation,

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_batching import custom_vmap
 
+from .feasibility import grown_radius
 from .geometry import footprint_sdf
 from .types import Obstacles
 
@@ -68,8 +69,7 @@ def grid_of(config) -> Grid:
     res, margin = float(rw.geodesic_res), float(rw.geodesic_margin)
     hx, hy = w.arena[0] / 2 + margin, w.arena[1] / 2 + margin
     nx, ny = int(math.ceil(2 * hx / res)), int(math.ceil(2 * hy / res))
-    return Grid(x0=-nx * res / 2, y0=-ny * res / 2, res=res, nx=nx, ny=ny,
-                grow=float(config.robot.radius + rw.collision_distance))
+    return Grid(x0=-nx * res / 2, y0=-ny * res / 2, res=res, nx=nx, ny=ny, grow=float(grown_radius(config)))
 
 
 def cell_centres(g: Grid) -> tuple[np.ndarray, np.ndarray]:
