@@ -51,7 +51,9 @@ def lineage(folder: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
     return segs
 
 
-STAGE_ORDER = ["single-5", "single-15", "single-30", "multi-10"]
+STAGE_ORDER = ["single-5", "single-15", "single-30", "multi-10", "multi-10-swap"]
+"""the stage axis, easiest first; a stage not listed here is appended when a run names it, so every
+curve of one plot shares the axis and its labels"""
 
 
 def with_stage_names(m: dict, config: Path) -> dict:
@@ -60,9 +62,9 @@ def with_stage_names(m: dict, config: Path) -> dict:
     if not m or not config.is_file():
         return m
     stages = json.loads(config.read_text())["train"]["stages"]
-    order = STAGE_ORDER + [s for s in stages if s not in STAGE_ORDER]
+    STAGE_ORDER.extend(s for s in dict.fromkeys(stages) if s not in STAGE_ORDER)
     m = dict(m)
-    m["stage"] = np.array([order.index(stages[int(i)]) for i in m["stage"]], float)
+    m["stage"] = np.array([STAGE_ORDER.index(stages[int(i)]) for i in m["stage"]], float)
     return m
 
 

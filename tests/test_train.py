@@ -261,6 +261,24 @@ def _copy(run, dest):
     return dest
 
 
+def test_learning_curves_put_every_run_on_one_stage_axis(tmp_path):
+    """Two runs that list their stages differently share the stage axis: the same stage name gets
+    the same height, and a stage the axis does not know yet is added once, with a label."""
+    sys.path.insert(0, str(os.path.join(os.path.dirname(__file__), "..", "scripts")))
+    from plot_learning_curves import STAGE_ORDER, with_stage_names
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps({"train": {"stages": ["single-30", "multi-10-swap"]}}))
+    b.write_text(json.dumps({"train": {"stages": ["single-5", "my-stage", "multi-10-swap"]}}))
+    ma = with_stage_names({"stage": np.array([0.0, 1.0])}, a)
+    mb = with_stage_names({"stage": np.array([0.0, 1.0, 2.0])}, b)
+    swap, mine = STAGE_ORDER.index("multi-10-swap"), STAGE_ORDER.index("my-stage")
+    np.testing.assert_array_equal(ma["stage"], [STAGE_ORDER.index("single-30"), swap])
+    np.testing.assert_array_equal(mb["stage"], [0, mine, swap])
+    assert STAGE_ORDER.count("my-stage") == 1 and mine > swap
+    with_stage_names({"stage": np.array([1.0])}, b)
+    assert STAGE_ORDER.count("my-stage") == 1
+
+
 def test_fresh_run_into_a_run_folder_is_refused_then_overwrite_starts_over(finished_run, tmp_path, capsys):
     from lstp_jax.train import RunExistsError
     run = _copy(finished_run, tmp_path / "r")
