@@ -28,6 +28,23 @@ def _plt():
     return plt
 
 
+def title_above_panels(fig, title: str | None, fontsize: float = 10.0) -> None:
+    """Lay out ``fig`` with ``title`` over all its panels: wrapped to the figure's width and with
+    room kept for it, so that it neither runs off the edges nor covers the first row's titles
+    (a plain ``suptitle`` + ``tight_layout`` does both when the figure is narrower than the text)."""
+    import textwrap
+    if not title:
+        fig.tight_layout()
+        return
+    width_in, height_in = fig.get_size_inches()
+    chars = max(20, int(width_in * 72 / (0.6 * fontsize)))  # a character is about 0.6 em wide
+    text = "\n".join(textwrap.wrap(title, chars)) or title
+    lines = text.count("\n") + 1
+    fig.suptitle(text, fontsize=fontsize)
+    top = 1.0 - (lines * 1.3 * fontsize / 72 + 0.1) / height_in  # the title's lines plus a margin
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, top))
+
+
 def save_figure(fig, out: str | Path, **savefig_kw) -> Path:
     """Lay out ``fig``, write it to ``out`` (its folder created) and close it; returns the path."""
     plt = _plt()
@@ -206,9 +223,7 @@ def plot_trajectories(results: Sequence[dict], out: str | Path, title: str | Non
                 _robot(ax, path[-1, i], None, radius, colors[i], lw=0.5)
                 if tr["outcomes"][i] != "success":
                     _fail_frame(ax, path[-1, i], radius)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    title_above_panels(fig, title)
     out = Path(out)
     fig.savefig(out)
     plt.close(fig)

@@ -60,3 +60,25 @@ def test_draw_scene_png(tmp_path):
 def test_plot_trajectories_needs_trajectories(tmp_path):
     with pytest.raises(ValueError, match="trajectories"):
         viz.plot_trajectories([{"policy": "x"}], tmp_path / "x.png")
+
+
+@pytest.mark.parametrize("cols", [1, 2])
+def test_a_long_figure_title_stays_inside_and_above_the_panels(cols):
+    """The trajectory figure's title (one line per protocol, longer than two panels are wide) is
+    wrapped inside the figure and drawn above every panel's own title, not over it."""
+    plt = viz._plt()
+    fig, axes = plt.subplots(2, cols, figsize=(3.4 * cols, 3.5 * 2), dpi=100, squeeze=False)
+    for ax in axes.ravel():
+        ax.set_title("LSTP-Net (lstp)\nepisode 0: 10/10 arrived", fontsize=8)
+    title = ("Table II, original code's world: 10 agents swapping across a circle (r = 17 m), "
+             "35 obstacles in 20x20 m")
+    viz.title_above_panels(fig, title)
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    sup = fig._suptitle.get_window_extent(r)
+    fw, fh = fig.bbox.width, fig.bbox.height
+    assert sup.x0 >= 0 and sup.x1 <= fw and sup.y1 <= fh, (sup, fw, fh)
+    for ax in axes[0]:
+        assert ax.title.get_window_extent(r).y1 <= sup.y0 + 1, "the figure title covers a panel title"
+    assert fig._suptitle.get_text().replace("\n", " ") == title
+    plt.close(fig)
