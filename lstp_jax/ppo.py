@@ -261,7 +261,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
     S = state_dim(net)
     stall = S == 5
 
-    def init(key, params=None, opt_state=None) -> RunnerState:
+    def init_impl(key, params, opt_state) -> RunnerState:
         k_net, k_env, k_run = jax.random.split(key, 3)
         if params is None:
             params = net.init(k_net, jnp.zeros((1, F, B)), jnp.zeros((1, S)))
@@ -274,6 +274,13 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
         runner = RunnerState(params=params, opt_state=opt_state, env_state=env_state, obs=obs, key=k_run,
                              update=jnp.zeros((), jnp.int32), ep_return=jnp.zeros((num_envs, A)))
         return jax.tree.map(jnp.copy, runner)  # distinct buffers: the runner is donated to update_chunk
+
+    # one program (kept by the persistent compilation cache), not some 350 eager operations that each
+    # compile on their own: that took 20-60 s per trainer, longer than tracing the whole update
+    init_jit = jax.jit(init_impl)
+
+    def init(key, params=None, opt_state=None) -> RunnerState:
+        return init_jit(key, params, opt_state)
 
     def rollout(runner: RunnerState):
         params = runner.params
