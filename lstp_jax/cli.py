@@ -1,5 +1,6 @@
 """Helpers shared by the command lines (``lstp_jax.evaluate``, ``pybullet_check.eval``, ...):
-refusing a command line, checking counts, the code version of a result, JSON of numpy values."""
+refusing a command line, checking counts, the code version of a result, JSON of numpy values, the
+compilation cache."""
 from __future__ import annotations
 
 import json
@@ -10,6 +11,19 @@ from typing import Any, Sequence
 import numpy as np
 
 from .metrics import strict_json
+
+
+def use_compilation_cache() -> None:
+    """Keep compiled programs across commands, in ``~/.cache/lstp_jax_jit`` unless
+    ``JAX_COMPILATION_CACHE_DIR`` names a folder, the sub-second ones too (unless
+    ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` says otherwise): a command dispatches hundreds of
+    small operations eagerly, and compiling them afresh took 20-40 s of every start."""
+    import os
+    import jax
+    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "lstp_jax_jit"))
+    if not os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"):
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def code_version(packages: Sequence[str] = ("lstp_jax",), per_file: bool = False) -> dict:

@@ -45,7 +45,6 @@ Deterministic actions (the Gaussian mean) by default; ``--stochastic`` samples.
 from __future__ import annotations
 
 import math
-import os
 import shlex
 import sys
 import time
@@ -60,7 +59,7 @@ import tyro
 
 from . import metrics
 from .checkpoint import CheckpointError
-from .cli import bad_counts, cli_fail, code_version, parse, write_json
+from .cli import bad_counts, cli_fail, code_version, parse, use_compilation_cache, write_json
 from .config import Config
 from .env import HIT_KINDS, NavEnv
 from .policies import PolicySpec, make_actor, resolve_policy
@@ -380,8 +379,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cli_fail("give at least one POLICY (a run folder, a checkpoint folder, or 'orca')")
     proto = PROTOCOLS[args.protocol]
     code = code_version()  # before any work: the sources as this process imported them
-    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):  # reuse compilations across commands
-        jax.config.update("jax_compilation_cache_dir", str(Path.home() / ".cache" / "lstp_jax_jit"))
+    use_compilation_cache()
 
     fail = cli_fail
     bad = bad_counts(args)

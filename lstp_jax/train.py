@@ -46,6 +46,7 @@ import jax
 import jax.numpy as jnp
 
 from . import checkpoint as ckpt_mod
+from .cli import use_compilation_cache
 from .config import PRESETS, PROGRESS_MEASURES, REWARD_CALIBRATIONS, SINGLE_ROBOT_STAGES, Config, preset
 from .env import NavEnv
 from .networks import POLICIES, RANGE_ENCODINGS, make_network, network_kwargs, resolve_compute_dtype
@@ -797,6 +798,7 @@ def main(argv: list[str] | None = None) -> None:
         print("no arguments: running the embedded default (--recipe demo: LSTP-Net, single-5, 15 Hz, "
               f"{DEMO['total_steps']:,} agent-steps) into runs/default", flush=True)
     cfg = tyro.cli(TrainConfig, args=argv, description=desc)
+    use_compilation_cache()
     if not cfg.resume:  # the flags start from a recipe (demo unless --recipe says otherwise)
         name = cfg.recipe or "demo"
         if name not in RECIPES:

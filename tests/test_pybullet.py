@@ -23,16 +23,6 @@ from pybullet_check.world import BulletWorld, SceneArrays  # noqa: E402
 CFG10 = preset("multi-10").without_noise()
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _cache_small_compiles():
-    """Persist even sub-second compilations while this module runs: the tiny training run and the
-    evaluators dispatch hundreds of small ops eagerly, and caching them makes re-runs ~3x faster."""
-    old = jax.config.jax_persistent_cache_min_compile_time_secs
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    yield
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", old)
-
-
 @jax.jit
 def _sur_scan(pos, yaw, obstacles):
     return sensor.scan(jax.random.PRNGKey(0), pos, yaw, obstacles, CFG10.lidar, CFG10.robot.radius)
