@@ -158,3 +158,29 @@ def test_missing_required_flag(capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--out" in err[0]
     assert parse(ExportConfig, ["ckpt", "--out", "d"], prog="x").checkpoint == "ckpt"
+
+
+def test_use_compilation_cache_keeps_small_compiles_unless_the_environment_says_otherwise(monkeypatch, tmp_path):
+    import jax
+    from lstp_jax.cli import use_compilation_cache
+    keys = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
+    before = {k: getattr(jax.config, k) for k in keys}
+    try:
+        monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+        monkeypatch.delenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", raising=False)
+        monkeypatch.setenv("HOME", str(tmp_path))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+        use_compilation_cache()
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / ".cache" / "lstp_jax_jit")
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.0
+        # a folder or a threshold the user set is theirs
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))
+        monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "2")
+        jax.config.update("jax_compilation_cache_dir", str(tmp_path / "mine"))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+        use_compilation_cache()
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "mine")
+        assert jax.config.jax_persistent_cache_min_compile_time_secs == 2.0
+    finally:
+        for k, v in before.items():
+            jax.config.update(k, v)
