@@ -150,6 +150,14 @@ class RewardConfig:
     at -20 turns into robots that freeze at their start)"""
     corridor_margin: float = 0.1  # m beyond the body radius
     corridor_horizon: float = 1.0  # s
+    ttc_coef: float = 0.0
+    """robot time-to-collision price (not in the paper; 0 = off): up to -ttc_coef per step, rising
+    linearly as the time until another robot's body, both driving on at their current velocities,
+    comes within ``ttc_margin`` of this one's falls below ``ttc_horizon`` (the nearest such robot
+    counts). Zero when no robot closes in, so it prices a collision course with a moving robot, not
+    being near one (``reward.ttc_penalty``; docs/training-log.md, probe of session 31)"""
+    ttc_margin: float = 0.1  # m between the two bodies
+    ttc_horizon: float = 1.0  # s
 
 
 REWARD_CALIBRATIONS: dict[str, dict] = {
@@ -352,6 +360,9 @@ class Config:
         nonneg(rw.time_coef, "reward.time_coef")
         nonneg(rw.corridor_margin, "reward.corridor_margin")
         pos(rw.corridor_horizon, "reward.corridor_horizon")
+        nonneg(rw.ttc_coef, "reward.ttc_coef")
+        nonneg(rw.ttc_margin, "reward.ttc_margin")
+        pos(rw.ttc_horizon, "reward.ttc_horizon")
         need(isinstance(rp.buffer_len, int) and rp.buffer_len >= 1, "replay.buffer_len", rp.buffer_len,
              "an integer >= 1")
         need(isinstance(rp.max_collisions, int) and rp.max_collisions >= 0, "replay.max_collisions",

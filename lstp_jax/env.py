@@ -471,6 +471,10 @@ class NavEnv:
         if rw.corridor_coef > 0:  # the optional swept-corridor price (not on the arrival / collision steps)
             swept = reward_mod.corridor_penalty(z, mid.vel[:, 0], cfg.lidar, rw, rb.radius)
             r = r + jnp.where(arrived | collided, 0.0, swept)
+        if rw.ttc_coef > 0:  # the optional robot time-to-collision price (not on the arrival / collision steps)
+            v_world = world_velocity(mid.vel, jnp.zeros_like(yaw), yaw)
+            ttc = reward_mod.ttc_penalty(pos, v_world, rw, rb.radius)
+            r = r + jnp.where(arrived | collided, 0.0, ttc)
         r = jnp.where(active, r, 0.0)
         dist_next = jnp.linalg.norm(goal - pos, axis=-1)
 

@@ -1,5 +1,6 @@
 """Goal, heading-stability (HS) and conventional obstacle rewards (SPEC §5), and the optional
-right-hand passing norm and swept-corridor price (not in the paper; off by default)."""
+right-hand passing norm, swept-corridor price and robot time-to-collision price (not in the paper;
+off by default)."""
 from __future__ import annotations
 
 import jax
@@ -107,3 +108,37 @@ def corridor_penalty(z: jax.Array, speed: jax.Array, lidar: LidarConfig, rw: Rew
     close = jnp.clip(1.0 - s / jnp.maximum(look, 1e-9), 0.0, 1.0)
     close = jnp.where(hit & (look > 0.0), close, 0.0)
     return -rw.corridor_coef * jnp.max(close, axis=-1)
+
+
+def time_to_contact(pos: jax.Array, vel_world: jax.Array, reach: float) -> jax.Array:
+    """Pairwise time (s) until robot j's centre comes within ``reach`` of robot i's, both moving on at
+    their current world-frame velocities: the smaller root t >= 0 of |p + u t| = reach with p, u
+    j's position and velocity relative to i. 0 where the two are already within ``reach``, inf where
+    they never come that close (moving apart, or passing wide). pos, vel_world (A, 2); returns
+    (A, A), symmetric, inf on the diagonal."""
+    a = pos.shape[0]
+    p = pos[None, :, :] - pos[:, None, :]
+    u = vel_world[None, :, :] - vel_world[:, None, :]
+    pp = jnp.sum(p * p, -1)
+    pu = jnp.sum(p * u, -1)
+    uu = jnp.sum(u * u, -1)
+    c = pp - reach ** 2
+    disc = pu * pu - uu * c  # quarter discriminant of uu t^2 + 2 pu t + c = 0
+    closing = (pu < 0.0) & (disc >= 0.0) & (uu > 1e-12)
+    t = (-pu - jnp.sqrt(jnp.maximum(disc, 0.0))) / jnp.maximum(uu, 1e-12)
+    t = jnp.where(c <= 0.0, 0.0, jnp.where(closing, jnp.maximum(t, 0.0), jnp.inf))
+    return jnp.where(jnp.eye(a, dtype=bool), jnp.inf, t)
+
+
+def ttc_penalty(pos: jax.Array, vel_world: jax.Array, rw: RewardConfig, radius: float,
+                mask: jax.Array | None = None) -> jax.Array:
+    """The robot time-to-collision price: -ttc_coef * clip(1 - t / ttc_horizon, 0, 1) with t the
+    shortest time until another robot's body (a disk of ``radius``, as this one's) comes within
+    ``ttc_margin`` of this robot's body at the current velocities (``time_to_contact`` with reach
+    2 radius + ttc_margin). pos, vel_world (A, 2); ``mask`` (A,) robots that count as others (default
+    all). Returns (A,) <= 0; 0 when the coefficient is 0 or no robot is on a collision course."""
+    t = time_to_contact(pos, vel_world, 2.0 * radius + rw.ttc_margin)
+    if mask is not None:
+        t = jnp.where(mask[None, :], t, jnp.inf)
+    close = jnp.clip(1.0 - jnp.min(t, axis=-1) / rw.ttc_horizon, 0.0, 1.0)
+    return -rw.ttc_coef * close

@@ -56,7 +56,8 @@ from .ppo import PPOConfig, make_train, shard_runner
 REWARD_OVERRIDES = {"pass_coef": "passing norm", "proximity_coef": "proximity term",
                     "corridor_coef": "swept-corridor price", "r_collision": "collision price",
                     "time_coef": "time price", "r_arrival": "arrival reward",
-                    "collision_distance": "collision margin in training"}
+                    "collision_distance": "collision margin in training",
+                    "ttc_coef": "robot time-to-collision price"}
 """``TrainConfig`` fields that, when set, override the same ``RewardConfig`` field of the calibration
 (with the words ``scripts/ship_checkpoint.py`` writes for each beside a shipped checkpoint)."""
 
@@ -104,6 +105,11 @@ class TrainConfig:
     """the swept-corridor price's weight per step (``RewardConfig.corridor_coef``, not in the paper):
     up to this much when the robot, at its speed, would come within 0.1 m of a scanned point within
     1 s; None: the reward calibration's (0, off, in every calibration)"""
+    ttc_coef: Optional[float] = None
+    """the robot time-to-collision price's weight per step (``RewardConfig.ttc_coef``, not in the
+    paper): up to this much when another robot, both driving on at their current velocities, would
+    come within 0.1 m of this one within 1 s; None: the reward calibration's (0, off, in every
+    calibration)"""
     time_coef: Optional[float] = None
     """the time price per step (``RewardConfig.time_coef``, not in the paper): paid on every step that
     is not an arrival or a collision; None: the reward calibration's (0, off, in every calibration).
@@ -294,7 +300,7 @@ class TrainConfig:
         need(self.pass_coef is None or (isinstance(self.pass_coef, (int, float)) and self.pass_coef >= 0),
              "pass_coef", self.pass_coef, "None or >= 0")
         finite = lambda v, ok: v is None or (isinstance(v, (int, float)) and math.isfinite(v) and ok(v))  # noqa: E731
-        for name in ("proximity_coef", "corridor_coef", "time_coef", "r_arrival"):
+        for name in ("proximity_coef", "corridor_coef", "ttc_coef", "time_coef", "r_arrival"):
             need(finite(getattr(self, name), lambda v: v >= 0), name, getattr(self, name), "None or a finite number >= 0")
         need(finite(self.collision_distance, lambda v: 0 < v < 1), "collision_distance", self.collision_distance,
              "None or a finite number of metres in (0, 1)")

@@ -438,3 +438,98 @@ def test_goal_progress_on_distance_alone_makes_turning_in_place_free(cfg):
         cfg.override(reward={"progress": "angle"})
     with pytest.raises(ValueError, match="reward.hs_normalisation"):
         cfg.override(reward={"hs_normalisation": "both"})
+
+
+def _ttc_rw(coef=0.1, margin=0.1, horizon=1.0):
+    return preset("multi-10").override(reward={"ttc_coef": coef, "ttc_margin": margin, "ttc_horizon": horizon}).reward
+
+
+def test_ttc_price_closed_form(cfg):
+    """Two robots head-on, 2 m apart, each at 1 m/s: their bodies (radius r) come within the 0.1 m
+    margin after t = (2 - 2r - 0.1) / 2 s, so the price is 0.1 (1 - t) on both; moving apart, or
+    passing 1 m abreast, nothing; already within the margin, the full price; one robot alone,
+    nothing. The paper's constants have no such price."""
+    r = cfg.robot.radius
+    rw = _ttc_rw()
+    pen = lambda pos, vel: np.asarray(R.ttc_penalty(jnp.asarray(pos, jnp.float32), jnp.asarray(vel, jnp.float32),
+                                                    rw, r))
+    t = (2.0 - 2 * r - 0.1) / 2.0
+    np.testing.assert_allclose(pen([[0, 0], [2, 0]], [[1, 0], [-1, 0]]), [-0.1 * (1 - t)] * 2, atol=1e-6)
+    np.testing.assert_allclose(pen([[0, 0], [2, 0]], [[-1, 0], [1, 0]]), [0.0, 0.0], atol=0)
+    np.testing.assert_allclose(pen([[0, 0], [2, 1]], [[1, 0], [-1, 0]]), [0.0, 0.0], atol=0)
+    np.testing.assert_allclose(pen([[0, 0], [2 * r + 0.05, 0]], [[0, 0], [0, 0]]), [-0.1, -0.1], atol=1e-6)
+    np.testing.assert_allclose(pen([[0, 0]], [[1, 0]]), [0.0], atol=0)
+    masked = R.ttc_penalty(jnp.asarray([[0, 0], [2, 0]], jnp.float32), jnp.asarray([[1, 0], [-1, 0]], jnp.float32),
+                           rw, r, mask=jnp.array([True, False]))
+    np.testing.assert_allclose(np.asarray(masked), [0.0, -0.1 * (1 - t)], atol=1e-6)
+    assert preset("multi-10").reward.ttc_coef == 0.0
+
+
+def test_ttc_price_against_a_brute_force_march(cfg):
+    """Random groups of 2-6 robots with random velocities: march every pair's relative motion in
+    0.2 ms steps over the horizon and take the first time a centre distance falls below
+    2 r + margin; the price 1 - t / horizon of the nearest such robot agrees with the closed form
+    to 1e-3 (the march's resolution), for every robot."""
+    r = cfg.robot.radius
+    rw = _ttc_rw(coef=1.0, margin=0.15, horizon=1.5)
+    reach = 2 * r + 0.15
+    rng = np.random.default_rng(11)
+    ts = np.arange(0.0, 1.5 + 1e-4, 2e-4)
+    nonzero = 0
+    for _ in range(120):
+        a = int(rng.integers(2, 7))
+        pos = rng.uniform(-2.0, 2.0, (a, 2))
+        vel = rng.uniform(-1.0, 1.0, (a, 2))
+        got = np.asarray(R.ttc_penalty(jnp.asarray(pos, jnp.float32), jnp.asarray(vel, jnp.float32), rw, r))
+        traj = pos[None] + ts[:, None, None] * vel[None]  # (T, A, 2)
+        d = np.linalg.norm(traj[:, :, None, :] - traj[:, None, :, :], axis=-1)  # (T, A, A)
+        d[:, np.arange(a), np.arange(a)] = np.inf
+        for i in range(a):
+            within = np.any(d[:, i, :] < reach, axis=1)
+            want = -(1.0 - ts[np.argmax(within)] / 1.5) if within.any() else 0.0
+            nonzero += want < 0
+            assert got[i] == pytest.approx(want, abs=1e-3), (pos, vel, i)
+    assert nonzero > 40
+
+
+def test_ttc_price_enters_the_env_reward():
+    """Two robots driving at each other (a 4 s horizon, as they are still speeding up): with the price
+    on, a step's reward is lower than without by exactly ``ttc_penalty`` of the poses and world
+    velocities the step ended at, for both."""
+    import jax
+    from lstp_jax.env import NavEnv, world_velocity
+    from lstp_jax.scenario import scene_from_dict
+    base = preset("multi-10").without_noise()
+    rewards = []
+    for coef in (0.0, 0.3):
+        c = base.override(world={"num_agents": 2}, reward={"ttc_coef": coef, "ttc_horizon": 4.0})
+        d = {"arena": [10, 10], "obstacles": [],
+             "agents": [{"x": -1.5, "y": 0.0, "yaw": 0.0, "goal": [4.0, 0.0]},
+                        {"x": 1.5, "y": 0.0, "yaw": math.pi, "goal": [-4.0, 0.0]}]}
+        env = NavEnv(c, scene_from_dict(d, c))
+        state, _ = jax.jit(env.reset)(jax.random.PRNGKey(0))
+        step = jax.jit(env.step_command)
+        for k in range(6):
+            state, _, rew, _, info = step(jax.random.PRNGKey(k), state, jnp.array([[1.0, 0.0], [1.0, 0.0]]))
+        assert not bool(info["collided"].any())
+        rewards.append(np.asarray(rew))
+    v_world = world_velocity(state.vel, jnp.zeros_like(state.yaw), state.yaw)
+    priced = base.override(reward={"ttc_coef": 0.3, "ttc_horizon": 4.0}).reward
+    want = np.asarray(R.ttc_penalty(state.pos, v_world, priced, base.robot.radius))
+    assert (want < 0.0).all()
+    np.testing.assert_allclose(rewards[1] - rewards[0], want, atol=1e-5)
+
+
+def test_ttc_coef_flag_reaches_every_stage_and_refuses_bad_values():
+    """``--ttc-coef`` sets the robot time-to-collision price in any calibration (off in all of them)
+    and a negative or NaN weight is refused with the flag's name."""
+    import dataclasses
+    from lstp_jax.train import TrainConfig
+    rw = lambda stage="multi-10", **kw: dataclasses.replace(TrainConfig(), **kw).validate().env_config(stage).reward
+    assert rw().ttc_coef == 0.0 and rw(reward_calibration="calibrated").ttc_coef == 0.0
+    assert rw(ttc_coef=0.1).ttc_coef == 0.1 and rw("multi-10-swap", ttc_coef=0.1).ttc_coef == 0.1
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="--ttc-coef"):
+            rw(ttc_coef=bad)
+    with pytest.raises(ValueError, match="ttc_horizon"):
+        preset("multi-10").override(reward={"ttc_horizon": 0.0}).validate()
