@@ -59,16 +59,22 @@ from lstp_jax.networks import make_network, network_kwargs, param_count  # noqa:
 from lstp_jax.ppo import PPOConfig, Transition, make_train, ppo_loss, shard_runner  # noqa: E402
 
 
-def matmul_rate(n: int = 1024, reps: int = 10) -> float:
-    """Measured dense float32 matmul FLOP/s (n x n)."""
+def matmul_rate(n: int = 1024, reps: int = 10, blocks: int = 5) -> float:
+    """Measured dense float32 matmul FLOP/s (n x n): the best of ``blocks`` timings of ``reps``
+    products. The best, not the mean: a block that another process or the host slowed would
+    lower the floor and flatter every "of floor" figure (one block of 10 read 84 to 120 GFLOP/s
+    on the same idle host within minutes, session 31)."""
     a = jnp.ones((n, n), jnp.float32)
     f = jax.jit(lambda x: x @ x)
     f(a).block_until_ready()
-    t = time.perf_counter()
-    for _ in range(reps):
-        out = f(a)
-    out.block_until_ready()
-    return 2 * n ** 3 * reps / (time.perf_counter() - t)
+    best = 0.0
+    for _ in range(blocks):
+        t = time.perf_counter()
+        for _ in range(reps):
+            out = f(a)
+        out.block_until_ready()
+        best = max(best, 2 * n ** 3 * reps / (time.perf_counter() - t))
+    return best
 
 
 def flops(fn, *args) -> float:
@@ -150,6 +156,7 @@ def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, update
         "compile_s": first - per_update, "update_s": per_update, "rollout_s": per_rollout,
         "learn_s": per_update - per_rollout, "agent_steps_per_s": samples / per_update,
         "fwd_flops_per_sample": fwd, "train_flops_per_sample": fwd + ppo.epochs * bwd,
+        "bwd_flops_per_sample": bwd, "epochs": ppo.epochs,
         "floor_agent_steps_per_s": samples / floor_s,
     }
 
@@ -198,6 +205,14 @@ def main(argv: list[str] | None = None) -> None:
     rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, rate, dt, d, mod, code, gp)
             for p in a.policies for d in a.devices for dt in a.compute_dtypes for gp in a.goal_progress
             for code, mod in codes[::-1]]
+    # the matmul rate again after the runs, and the floor on the faster of the two readings
+    rate_before, rate_after = rate, matmul_rate()
+    rate = max(rate_before, rate_after)
+    for r in rows:
+        r["floor_agent_steps_per_s"] = rate / r["train_flops_per_sample"]
+        n = r["samples_per_update"]
+        r["rollout_of_floor"] = n * r["fwd_flops_per_sample"] / rate / r["rollout_s"]
+        r["learn_of_floor"] = n * r["epochs"] * r["bwd_flops_per_sample"] / rate / r["learn_s"]
     key = lambda r: (r["policy"], r["compute_dtype"], r["devices"], r["goal_progress"])  # noqa: E731
     if a.baseline:
         base = {key(r): r["agent_steps_per_s"] for r in rows if r["code"] == a.baseline}
@@ -216,7 +231,8 @@ def main(argv: list[str] | None = None) -> None:
         r["speedup"] = r["agent_steps_per_s"] / ref(r)
         r["of_floor"] = r["agent_steps_per_s"] / r["floor_agent_steps_per_s"]
     print(f"\nmachine: {platform.machine()} {os.cpu_count()} cores, jax {jax.__version__} "
-          f"{jax.default_backend()}, measured matmul {rate / 1e9:.0f} GFLOP/s; preset {a.preset}, "
+          f"{jax.default_backend()}, measured matmul {rate / 1e9:.0f} GFLOP/s (best of 5 blocks before the runs "
+          f"{rate_before / 1e9:.0f}, after {rate_after / 1e9:.0f}); preset {a.preset}, "
           f"{a.num_envs} envs x {a.rollout_len} steps, 3 epochs x 8 minibatches\n")
     print("| policy | code | goal term | matmul dtype | devices | params | compile s | rollout s | update (GAE+SGD) s | "
           f"agent-steps/s | {ratio_head} | float32 floor agent-steps/s | of floor | train MFLOP/sample |")
@@ -227,9 +243,16 @@ def main(argv: list[str] | None = None) -> None:
               f"{r['rollout_s']:.2f} | "
               f"{r['learn_s']:.2f} | {r['agent_steps_per_s']:,.0f} | {r['speedup']:.2f} | "
               f"{r['floor_agent_steps_per_s']:,.0f} | {100 * r['of_floor']:.0f} % | {r['train_flops_per_sample'] / 1e6:.1f} |")
+    print()
+    for r in rows:
+        print(f"* {r['policy']} ({r['code']}, {r['compute_dtype']}, {r['devices']} device(s), {r['goal_progress']}): "
+              f"the rollout at {100 * r['rollout_of_floor']:.0f} % of its floor (one forward pass per sample), "
+              f"GAE + the minibatches at {100 * r['learn_of_floor']:.0f} % of theirs (forward + backward per "
+              f"sample and epoch)")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"matmul_flops_per_s": rate, "rows": rows}, f, indent=2)
+            json.dump({"matmul_flops_per_s": rate, "matmul_flops_per_s_before": rate_before,
+                       "matmul_flops_per_s_after": rate_after, "rows": rows}, f, indent=2)
 
 
 if __name__ == "__main__":
