@@ -33,6 +33,7 @@ COMMANDS = {
     "python benchmarks/runtime_hz.py": "benchmarks.runtime_hz:RuntimeHzConfig",
     "python benchmarks/train_throughput.py": "benchmarks.train_throughput:TrainThroughputConfig",
     "python benchmarks/minibatch_profile.py": "benchmarks.minibatch_profile:MinibatchProfileConfig",
+    "python benchmarks/matmul_shapes.py": "benchmarks.matmul_shapes:MatmulShapesConfig",
     "python benchmarks/wrapper_throughput.py": "benchmarks.wrapper_throughput:WrapperThroughputConfig",
     "python scripts/ship_checkpoint.py": "scripts/ship_checkpoint.py:ShipConfig",
     "python scripts/plot_learning_curves.py": "scripts/plot_learning_curves.py:PlotCurvesConfig",
