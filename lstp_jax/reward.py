@@ -63,6 +63,14 @@ def reward(dist_prev: jax.Array, dist_now: jax.Array, z: jax.Array, w_cmd: jax.A
     return jnp.where(arrived, rw.r_arrival, r_g + r_c)
 
 
+def _relative_motion(pos: jax.Array, vel_world: jax.Array):
+    """Pairwise (i, j) motion of robot j relative to robot i: position p and velocity u (A, A, 2),
+    and the products p.u and u.u (A, A)."""
+    p = pos[None, :, :] - pos[:, None, :]
+    u = vel_world[None, :, :] - vel_world[:, None, :]
+    return p, u, jnp.sum(p * u, -1), jnp.sum(u * u, -1)
+
+
 def passing_penalty(pos: jax.Array, yaw: jax.Array, vel_world: jax.Array, rw: RewardConfig,
                     mask: jax.Array | None = None) -> jax.Array:
     """The right-hand passing norm: -pass_coef for each other robot j that is within
@@ -72,11 +80,8 @@ def passing_penalty(pos: jax.Array, yaw: jax.Array, vel_world: jax.Array, rw: Re
     vel_world (A, 2) world-frame velocities; ``mask`` (A,) robots that count as others (default
     all). Returns (A,) <= 0; 0 when ``pass_coef`` is 0."""
     a = pos.shape[0]
-    p = pos[None, :, :] - pos[:, None, :]  # (i, j): j relative to i
-    u = vel_world[None, :, :] - vel_world[:, None, :]  # j's velocity relative to i
+    p, u, pu, uu = _relative_motion(pos, vel_world)
     head = jnp.stack([jnp.cos(yaw), jnp.sin(yaw)], -1)[:, None, :]
-    pu = jnp.sum(p * u, -1)
-    uu = jnp.sum(u * u, -1)
     miss = p - (pu / jnp.maximum(uu, 1e-12))[..., None] * u  # j relative to i at the closest approach
     left_of_line = head[..., 0] * miss[..., 1] - head[..., 1] * miss[..., 0]  # signed, left +
     priced_side = left_of_line < rw.pass_width  # on the right, or too narrowly on the left
@@ -117,12 +122,8 @@ def time_to_contact(pos: jax.Array, vel_world: jax.Array, reach: float) -> jax.A
     they never come that close (moving apart, or passing wide). pos, vel_world (A, 2); returns
     (A, A), symmetric, inf on the diagonal."""
     a = pos.shape[0]
-    p = pos[None, :, :] - pos[:, None, :]
-    u = vel_world[None, :, :] - vel_world[:, None, :]
-    pp = jnp.sum(p * p, -1)
-    pu = jnp.sum(p * u, -1)
-    uu = jnp.sum(u * u, -1)
-    c = pp - reach ** 2
+    p, _, pu, uu = _relative_motion(pos, vel_world)
+    c = jnp.sum(p * p, -1) - reach ** 2
     disc = pu * pu - uu * c  # quarter discriminant of uu t^2 + 2 pu t + c = 0
     closing = (pu < 0.0) & (disc >= 0.0) & (uu > 1e-12)
     t = (-pu - jnp.sqrt(jnp.maximum(disc, 0.0))) / jnp.maximum(uu, 1e-12)
