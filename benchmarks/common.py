@@ -38,6 +38,26 @@ def timeit(fn: Callable[[], Any], repeats: int = 5, warmup: int = 1) -> dict:
             "cpu_min_s": min(cpu), "repeats": repeats, "wall_all_s": wall}
 
 
+def best_seconds(fn: Callable[..., Any], args: Sequence[Any], blocks: int, block_s: float = 0.05,
+                 reps: int | None = None) -> float:
+    """Best time of one call ``fn(*args)`` over ``blocks`` blocks of ``reps`` back-to-back calls
+    (``reps`` None: as many as fill about ``block_s``, from a first timing). The best, not the mean:
+    the host's speed drifts, and a slowed block would flatter whatever is compared with it."""
+    block(fn(*args))
+    if reps is None:
+        t = time.perf_counter()
+        block(fn(*args))
+        reps = max(1, int(block_s / max(time.perf_counter() - t, 1e-6)))
+    best = float("inf")
+    for _ in range(blocks):
+        t = time.perf_counter()
+        for _ in range(reps):
+            out = fn(*args)
+        block(out)
+        best = min(best, (time.perf_counter() - t) / reps)
+    return best
+
+
 def compile_time(jitted, *args) -> tuple[Any, float]:
     """(compiled executable, seconds spent lowering and compiling ``jitted`` for ``args``)."""
     t0 = time.perf_counter()

@@ -21,7 +21,6 @@ import collections
 import dataclasses
 import math
 import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -32,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.common import machine_info, markdown_table, write_json  # noqa: E402
+from benchmarks.common import best_seconds, machine_info, markdown_table, write_json  # noqa: E402
 from benchmarks.minibatch_profile import loss_grad  # noqa: E402
 from benchmarks.train_throughput import matmul_rate  # noqa: E402
 from lstp_jax.cli import parse  # noqa: E402
@@ -89,22 +88,6 @@ def dot_flops(lhs: tuple, rhs: tuple, dn) -> float:
     lfree = math.prod(d for i, d in enumerate(lhs) if i not in lc and i not in lb)
     rfree = math.prod(d for i, d in enumerate(rhs) if i not in rc and i not in rb)
     return 2.0 * batch * contract * lfree * rfree
-
-
-def best_seconds(fn, args, blocks: int, block_s: float) -> float:
-    """Best time of one call over ``blocks`` blocks (each ~block_s of back-to-back calls)."""
-    jax.block_until_ready(fn(*args))
-    t = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    reps = max(1, int(block_s / max(time.perf_counter() - t, 1e-6)))
-    best = math.inf
-    for _ in range(blocks):
-        t = time.perf_counter()
-        for _ in range(reps):
-            out = fn(*args)
-        jax.block_until_ready(out)
-        best = min(best, (time.perf_counter() - t) / reps)
-    return best
 
 
 def main(argv: list[str] | None = None) -> int:

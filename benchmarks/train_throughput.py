@@ -29,6 +29,7 @@ import platform
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal, Optional
 
 
@@ -52,6 +53,9 @@ if _early_devices(sys.argv[1:]) > 1 and "xla_force_host_platform_device_count" n
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.common import best_seconds  # noqa: E402
 from lstp_jax.cli import parse  # noqa: E402
 from lstp_jax.config import preset  # noqa: E402
 from lstp_jax.env import NavEnv  # noqa: E402
@@ -65,16 +69,7 @@ def matmul_rate(n: int = 1024, reps: int = 10, blocks: int = 5) -> float:
     lower the floor and flatter every "of floor" figure (one block of 10 read 84 to 120 GFLOP/s
     on the same idle host within minutes, session 31)."""
     a = jnp.ones((n, n), jnp.float32)
-    f = jax.jit(lambda x: x @ x)
-    f(a).block_until_ready()
-    best = 0.0
-    for _ in range(blocks):
-        t = time.perf_counter()
-        for _ in range(reps):
-            out = f(a)
-        out.block_until_ready()
-        best = max(best, 2 * n ** 3 * reps / (time.perf_counter() - t))
-    return best
+    return 2 * n ** 3 / best_seconds(jax.jit(lambda x: x @ x), (a,), blocks, reps=reps)
 
 
 def flops(fn, *args) -> float:
@@ -101,7 +96,6 @@ def networks_at(rev: str):
     timed in the same process as the code after it."""
     import importlib.util
     import subprocess
-    from pathlib import Path
     root = Path(__file__).resolve().parents[1]
     try:
         src = subprocess.run(["git", "show", f"{rev}:lstp_jax/networks.py"], cwd=root, capture_output=True,
@@ -116,7 +110,7 @@ def networks_at(rev: str):
     return mod
 
 
-def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, updates: int, rate: float,
+def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, updates: int,
           compute_dtype: str = "float32", devices: int = 1, networks=None, code: str = "now",
           goal_progress: str = "distance_angle") -> dict:
     cfg = preset(preset_name)
@@ -147,7 +141,6 @@ def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, update
     jax.block_until_ready(r)
     per_rollout = (time.perf_counter() - t) / updates
     fwd, bwd = network_flops(build(policy, **network_kwargs(cfg)), runner.params)  # float32 FLOPs
-    floor_s = samples * (fwd + ppo.epochs * bwd) / rate
     return {
         "policy": policy, "code": code, "compute_dtype": compute_dtype, "devices": devices, "preset": preset_name,
         "goal_progress": goal_progress,
@@ -157,7 +150,6 @@ def bench(policy: str, preset_name: str, num_envs: int, rollout_len: int, update
         "learn_s": per_update - per_rollout, "agent_steps_per_s": samples / per_update,
         "fwd_flops_per_sample": fwd, "train_flops_per_sample": fwd + ppo.epochs * bwd,
         "bwd_flops_per_sample": bwd, "epochs": ppo.epochs,
-        "floor_agent_steps_per_s": samples / floor_s,
     }
 
 
@@ -198,15 +190,15 @@ def main(argv: list[str] | None = None) -> None:
     a = parse(TrainThroughputConfig, argv, prog="python benchmarks/train_throughput.py", description=__doc__)
     if a.quick:
         a = dataclasses.replace(a, rollout_len=64, updates=1)
-    rate = matmul_rate()
+    rate_before = matmul_rate()
     codes = [("now", None)] + (  # "now": the working tree, committed or not
         [(a.baseline, networks_at(a.baseline))] if a.baseline else [])
     # baseline and current one after the other for each setting, so that both see the same load
-    rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, rate, dt, d, mod, code, gp)
+    rows = [bench(p, a.preset, a.num_envs, a.rollout_len, a.updates, dt, d, mod, code, gp)
             for p in a.policies for d in a.devices for dt in a.compute_dtypes for gp in a.goal_progress
             for code, mod in codes[::-1]]
     # the matmul rate again after the runs, and the floor on the faster of the two readings
-    rate_before, rate_after = rate, matmul_rate()
+    rate_after = matmul_rate()
     rate = max(rate_before, rate_after)
     for r in rows:
         r["floor_agent_steps_per_s"] = rate / r["train_flops_per_sample"]
