@@ -389,6 +389,12 @@ PRESETS: dict[str, Config] = {
     "multi-10-swap": Config(name="multi-10-swap", world=WorldConfig(
         arena=(10.0, 10.0), num_agents=10, num_obstacles=35, layout="mixed", circle_radius=4.0,
         circle_fraction=0.5)),
+    # training stage (not SPEC §4, probe 44): multi-10-swap with the swap's circle of radius 8 m around
+    # the 10 x 10 m field (robots start 3 m outside it, as the original code's test starts them 7 m
+    # outside its 20 x 20 m field), so that the robots meet after a run-up, as in that test
+    "multi-10-swap-r8": Config(name="multi-10-swap-r8", world=WorldConfig(
+        arena=(10.0, 10.0), num_agents=10, num_obstacles=35, layout="mixed", circle_radius=8.0,
+        circle_fraction=0.5)),
     # training stage (not SPEC §4): the original code's own training scenario, its test world with
     # the robots on a circle of radius 15 m (train.py's create_env) instead of the test's 17 m
     "orig-multi-10-r15": Config(name="orig-multi-10-r15", world=WorldConfig(

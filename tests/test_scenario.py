@@ -178,11 +178,13 @@ def test_circle_layout_scene_round_trips(tmp_path):
     np.testing.assert_allclose(back.start_pos, scene.start_pos, atol=1e-6)
 
 
-def test_mixed_layout_swaps_a_share_and_clears_their_points():
-    """Layout "mixed" (the multi-10-swap training stage): about ``circle_fraction`` of the scenes
+@pytest.mark.parametrize("name", ["multi-10-swap", "multi-10-swap-r8"])
+def test_mixed_layout_swaps_a_share_and_clears_their_points(name):
+    """Layout "mixed" (the multi-10-swap training stages): about ``circle_fraction`` of the scenes
     are circle swaps whose starts and goals have ``start_clearance`` from every remaining obstacle
-    (checked with the numpy distance); the other scenes are exactly the random layout's."""
-    cfg = preset("multi-10-swap")
+    (checked with the numpy distance); the other scenes are exactly the random layout's. On the 4 m
+    circle some obstacles are cleared; on the 8 m one (outside the field) none are."""
+    cfg = preset(name)
     w = cfg.world
     rnd = cfg.override(world={"layout": "random"})
     keys = jax.random.split(jax.random.PRNGKey(5), 64)
@@ -195,7 +197,10 @@ def test_mixed_layout_swaps_a_share_and_clears_their_points():
         o = jax.tree.map(lambda a: a[s], mixed.obstacles)
         if on_circle[s]:
             np.testing.assert_allclose(mixed.goal[s], -mixed.start_pos[s], atol=1e-4)
-            assert 0 < o.valid.sum() < w.num_obstacles  # some cleared, most kept
+            if w.circle_radius < min(w.arena) / 2:
+                assert 0 < o.valid.sum() < w.num_obstacles  # some cleared, most kept
+            else:  # the circle lies outside the field: its points are clear already
+                assert o.valid.sum() == w.num_obstacles
             assert (o.valid <= plain.obstacles.valid[s]).all()
             for p in np.concatenate([mixed.start_pos[s], mixed.goal[s]]):
                 for m in np.flatnonzero(o.valid):
