@@ -191,6 +191,9 @@ class EpisodeConfig:
 
     max_steps: int = 2500  # T_max, then the whole scene is re-drawn
     mode: Literal["train", "eval"] = "train"  # eval: no replay, finished agents freeze
+    static_fraction: float = 0.0  # training mode only (not a SPEC constant; probe 45): each robot of a
+    #   scene stands still for the whole scene with this probability, a static disk as the evaluation's
+    #   finished robots are (SPEC §6); the trainer leaves its samples out of the PPO loss
 
 
 @dataclass(frozen=True)
@@ -370,6 +373,8 @@ class Config:
         need(rp.on_arrival in ("new_goal", "replay"), "replay.on_arrival", rp.on_arrival, "'new_goal' or 'replay'")
         need(isinstance(ep.max_steps, int) and ep.max_steps >= 1, "episode.max_steps", ep.max_steps, "an integer >= 1")
         need(ep.mode in ("train", "eval"), "episode.mode", ep.mode, "'train' or 'eval'")
+        need(isinstance(ep.static_fraction, (int, float)) and 0.0 <= ep.static_fraction < 1.0,
+             "episode.static_fraction", ep.static_fraction, "a number in [0, 1)")
         return self
 
 

@@ -10,7 +10,9 @@ gymnax-style pure functions on one environment with A agents (batch with ``jax.v
 terminated agent (arrived, collided) is handled by local replay (restore / re-spawn / new goal)
 and the environment re-draws the whole scene at ``episode.max_steps`` (truncation). In
 evaluation mode (``config.eval_mode()``) nothing is reset: finished agents freeze in place as
-static disks and ``info["active"]`` says who is still running.
+static disks and ``info["active"]`` says who is still running. With ``episode.static_fraction``
+> 0 a training scene starts some robots inactive: they stand still as static disks until the
+scene is re-drawn, with no reward, arrival or collision of their own.
 
 Every step's ``info`` also says what each collision hit (``contact_info``): ``hit_kind``
 (``HIT_KINDS``: 0 none, 1 robot, 2 obstacle, 3 wall), ``hit_index`` (the other robot's agent
@@ -242,9 +244,13 @@ class NavEnv:
         zeros2 = jnp.zeros((a, 2), jnp.float32)
         snap = Snapshot(pos=scene.start_pos, yaw=scene.start_yaw, wheels=zeros2, vel=zeros2, frames=frames)
         dist = jnp.linalg.norm(scene.goal - scene.start_pos, axis=-1)
+        active = jnp.ones((a,), bool)
+        ep = cfg.episode
+        if ep.mode == "train" and ep.static_fraction > 0:  # robots that stand still for the whole scene
+            active = jax.random.uniform(jax.random.fold_in(key, 11), (a,)) >= ep.static_fraction
         state = EnvState(
             scene=scene, pos=scene.start_pos, yaw=scene.start_yaw, wheels=zeros2, vel=zeros2, frames=frames,
-            goal=scene.goal, dist=dist, t=jnp.zeros((), jnp.int32), active=jnp.ones((a,), bool),
+            goal=scene.goal, dist=dist, t=jnp.zeros((), jnp.int32), active=active,
             collisions=jnp.zeros((a,), jnp.int32),
             buffer=init_buffer(snap, cfg.replay.buffer_len), ep_steps=jnp.zeros((a,), jnp.int32),
             best_dist=dist, stall=jnp.zeros((a,), jnp.int32), **self._no_fields(a))
@@ -313,7 +319,8 @@ class NavEnv:
         state, obs, rew, done, info = self.step_core(k_step, state, cmd)
         info["invalid_action"] = bad
         if self.config.episode.mode == "train":
-            state, obs = lazy_where(info["truncated"][0], self.reset, (state, obs), k_reset)
+            # on the clock, not info["truncated"], which is False for robots that stand still
+            state, obs = lazy_where(state.t >= self.config.episode.max_steps, self.reset, (state, obs), k_reset)
         return self._refresh_fields(state), obs, rew, done, info
 
     def debug_step(self, key: jax.Array, state: EnvState, action: jax.Array):
@@ -449,7 +456,7 @@ class NavEnv:
         z = sensor.scan(mid.k_scan, pos, yaw, state.scene.obstacles, cfg.lidar, rb.radius)
         frames = sensor.push_frame(state.frames, z)
         frames = jnp.where(respawned[:, None, None], sensor.fill_frames(z, cfg.lidar.history), frames)
-        if train:  # (every agent stays active in training)
+        if train:  # (an agent active at a scene's start stays active in training)
             frames = jnp.where(restored[:, None, None], mid.back_frames, frames)
         else:
             frames = jnp.where(active[:, None, None], frames, state.frames)

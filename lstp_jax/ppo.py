@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, NamedTuple, Optional
 
 import flax.linen as nn
 import jax
@@ -132,6 +132,7 @@ class Transition(NamedTuple):
     value: jax.Array
     reward: jax.Array
     done: jax.Array
+    live: Optional[jax.Array] = None  # (N,) 1.0 where the agent was active (None: every sample counts)
 
 
 def flat_inputs(obs: Observation, stall: bool = False) -> tuple[jax.Array, jax.Array]:
@@ -173,22 +174,31 @@ def gae(reward: jax.Array, value: jax.Array, done: jax.Array, last_value: jax.Ar
 
 
 def ppo_loss(params, apply_fn, batch: Transition, adv: jax.Array, ret: jax.Array, cfg: PPOConfig):
-    """Clipped surrogate + clipped value loss - entropy bonus; returns (loss, aux metrics)."""
+    """Clipped surrogate + clipped value loss - entropy bonus; returns (loss, aux metrics).
+    With ``batch.live`` every mean (and the advantage normalisation) is over the live samples only,
+    as if the others were not in the minibatch."""
     mean, log_std, value = apply_fn(params, batch.scans, batch.state)
     logp = gaussian_logp(batch.action, mean, log_std)
     log_ratio = logp - batch.logp
     ratio = jnp.exp(log_ratio)
+    if batch.live is None:
+        avg = jnp.mean
+    else:
+        w = batch.live.astype(jnp.float32)
+        n = jnp.maximum(jnp.sum(w), 1.0)
+        avg = lambda x: jnp.sum(w * x) / n  # noqa: E731
     if cfg.norm_adv:
-        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-    pg = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv))
+        mu = avg(adv)
+        adv = (adv - mu) / (jnp.sqrt(avg((adv - mu) ** 2)) + 1e-8)
+    pg = -avg(jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - cfg.clip_eps, 1 + cfg.clip_eps) * adv))
     v_clip = batch.value + jnp.clip(value - batch.value, -cfg.vf_clip, cfg.vf_clip)
-    vf = 0.5 * jnp.mean(jnp.maximum((value - ret) ** 2, (v_clip - ret) ** 2))
+    vf = 0.5 * avg(jnp.maximum((value - ret) ** 2, (v_clip - ret) ** 2))
     ent = gaussian_entropy(log_std)
     loss = pg + cfg.vf_coef * vf - cfg.ent_coef * ent
     aux = {
         "loss/policy": pg, "loss/value": vf, "entropy": ent,
-        "approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
-        "clip_frac": jnp.mean((jnp.abs(ratio - 1.0) > cfg.clip_eps).astype(jnp.float32)),
+        "approx_kl": avg((ratio - 1.0) - log_ratio),
+        "clip_frac": avg((jnp.abs(ratio - 1.0) > cfg.clip_eps).astype(jnp.float32)),
     }
     return loss, aux
 
@@ -260,6 +270,8 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
     apply_fn = net.apply
     S = state_dim(net)
     stall = S == 5
+    # robots that stand still for a scene (episode.static_fraction): their samples leave the loss
+    masked = cfg_env.episode.mode == "train" and cfg_env.episode.static_fraction > 0
 
     def init_impl(key, params, opt_state) -> RunnerState:
         k_net, k_env, k_run = jax.random.split(key, 3)
@@ -292,6 +304,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
             mean, log_std, value = apply_fn(params, scans, st)
             action = mean + jnp.exp(log_std) * jax.random.normal(k_act, mean.shape)
             logp = gaussian_logp(action, mean, log_std)
+            live = env_state.active.reshape(N).astype(jnp.float32) if masked else None
             env_state, next_obs, reward, done, info = env.batch_step(k_env, env_state, action.reshape(num_envs, A, 2))
             trunc = (info["truncated"] & ~info["terminated"]).reshape(N)
 
@@ -320,7 +333,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
             }
             ep_ret = jnp.where(d, 0.0, ep_ret)
             tr = Transition(scans=scans, state=st, action=action, logp=logp, value=value, reward=r_boot,
-                            done=done.reshape(N))
+                            done=done.reshape(N), live=live)
             return (env_state, next_obs, key, ep_ret, stats), tr
 
         zero = jnp.zeros((), jnp.float32)
@@ -372,8 +385,13 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
         (params, opt_state), aux = jax.lax.scan(epoch, (runner.params, runner.opt_state),
                                                 jax.random.split(k_perm, ppo.epochs))
         metrics = jax.tree.map(jnp.mean, aux)
-        var_y = jnp.var(ret_f)
-        metrics["explained_variance"] = jnp.where(var_y > 0, 1.0 - jnp.var(ret_f - flat.value) / var_y, 0.0)
+        if masked:  # over the live samples
+            w = flat.live
+            wvar = lambda x: jnp.sum(w * (x - jnp.sum(w * x) / jnp.maximum(w.sum(), 1.0)) ** 2) / jnp.maximum(w.sum(), 1.0)  # noqa: E731
+            var_y, var_res = wvar(ret_f), wvar(ret_f - flat.value)
+        else:
+            var_y, var_res = jnp.var(ret_f), jnp.var(ret_f - flat.value)
+        metrics["explained_variance"] = jnp.where(var_y > 0, 1.0 - var_res / var_y, 0.0)
         metrics["lr"] = opt_state[1].hyperparams["learning_rate"]
         ends = stats["arrived"] + stats["collided"] + stats["trapped"]
         safe = jnp.maximum(ends, 1.0)

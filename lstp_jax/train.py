@@ -110,6 +110,11 @@ class TrainConfig:
     paper): up to this much when another robot, both driving on at their current velocities, would
     come within 0.1 m of this one within 1 s; None: the reward calibration's (0, off, in every
     calibration)"""
+    static_robots: float = 0.0
+    """share of the robots of each multi-robot training scene that stand still for the whole scene
+    (``EpisodeConfig.static_fraction``, not in the paper; probe 45): static disks like the evaluation's
+    robots that arrived or collided (SPEC §6), which training otherwise never shows; their samples
+    are left out of the PPO loss. 0: off"""
     time_coef: Optional[float] = None
     """the time price per step (``RewardConfig.time_coef``, not in the paper): paid on every step that
     is not an arrival or a collision; None: the reward calibration's (0, off, in every calibration).
@@ -271,6 +276,8 @@ class TrainConfig:
         need(self.total_steps >= 1, "total_steps", self.total_steps, ">= 1")
         need(self.num_envs >= 1, "num_envs", self.num_envs, ">= 1")
         need(self.num_envs_multi >= 1, "num_envs_multi", self.num_envs_multi, ">= 1")
+        need(math.isfinite(self.static_robots) and 0 <= self.static_robots < 1, "static_robots",
+             self.static_robots, "a number in [0, 1)")
         need(math.isfinite(self.control_hz) and self.control_hz > 0, "control_hz", self.control_hz, "> 0 Hz")
         need(math.isfinite(self.step_reward_hz) and self.step_reward_hz >= 0, "step_reward_hz",
              self.step_reward_hz, "0 (off) or a rate > 0 Hz")
@@ -375,7 +382,9 @@ class TrainConfig:
                           time_coef=reward.get("time_coef", base.reward.time_coef) * k)
         c = base.override(reward=reward,
                                    robot={"dt": 1.0 / self.control_hz},
-                                   episode={"max_steps": self.max_steps}, world=world,
+                                   episode={"max_steps": self.max_steps, "static_fraction":
+                                            self.static_robots if base.world.num_agents > 1 else 0.0},
+                                   world=world,
                                    replay={"buffer_len": self.replay_len},
                                    lidar={"frame_stride": self.frame_stride})
         return c if self.noise else c.without_noise()

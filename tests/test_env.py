@@ -496,3 +496,34 @@ def test_stall_clock_runs_while_stopped_and_restarts_on_progress_and_restore():
     frozen = float(o.stall[0])
     s, o, *_ = estep(jax.random.PRNGKey(999), s, jnp.array([[0.5, 0.0]]))
     assert float(o.stall[0]) == frozen
+
+
+def test_static_robots_stand_still_for_the_scene_and_are_redrawn_with_it():
+    """``episode.static_fraction`` (``--static-robots``): in training, a share of a scene's robots
+    start inactive and stay put as static disks, with zero reward and no arrival or collision of their
+    own, while the others drive; the next scene draws the share anew; evaluation ignores it."""
+    cfg = preset("multi-10").override(episode={"max_steps": 40, "static_fraction": 0.4})
+    env = NavEnv(cfg)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    shares = [1.0 - float(reset(jax.random.PRNGKey(s))[0].active.mean()) for s in range(40)]
+    assert 0.3 < np.mean(shares) < 0.5  # 400 Bernoulli(0.4) draws
+    state, _ = reset(jax.random.PRNGKey(2))
+    static = ~np.asarray(state.active)
+    assert static.any() and (~static).any()
+    pos0 = np.asarray(state.pos)
+    act = jnp.tile(FORWARD, (10, 1))
+    for i in range(39):
+        state, obs, r, done, info = step(jax.random.PRNGKey(100 + i), state, act)
+        np.testing.assert_array_equal(np.asarray(state.pos)[static], pos0[static])
+        assert np.all(np.asarray(r)[static] == 0.0)
+        assert not np.asarray(info["collided"])[static].any() and not np.asarray(info["arrived"])[static].any()
+        np.testing.assert_array_equal(np.asarray(state.active), ~static)
+    moved = np.linalg.norm(np.asarray(state.pos) - pos0, axis=-1)[~static]
+    assert (moved > 0.3).mean() > 0.5  # the others drive (some collide and are restored)
+    state, *_ = step(jax.random.PRNGKey(999), state, act)  # step 40: the scene is re-drawn
+    assert int(state.t) == 0
+    assert not np.array_equal(~np.asarray(state.active), static) or not np.allclose(state.pos, pos0)
+    ev = NavEnv(cfg.eval_mode())
+    assert all(bool(ev.reset(jax.random.PRNGKey(s))[0].active.all()) for s in range(5))
+    with pytest.raises(ValueError, match="static_fraction"):
+        preset("multi-10").override(episode={"static_fraction": 1.0})

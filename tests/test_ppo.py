@@ -90,6 +90,44 @@ def test_advantage_normalisation():
     assert abs(float(aux["loss/policy"])) < 1e-6  # ratio 1, normalised advantages mean 0
 
 
+def test_ppo_loss_on_live_samples_equals_the_loss_on_their_subset():
+    """``Transition.live`` (robots that stood still, ``--static-robots``): the loss, its metrics
+    and its gradient are those of the batch with the dead samples removed (advantages normalised
+    over the live ones), on random inputs; all-live equals no mask."""
+    k = jax.random.split(jax.random.PRNGKey(3), 8)
+    n = 12
+    x = jax.random.normal(k[0], (n, 4))
+
+    def apply_fn(params, scans, state):
+        return state @ params["w"], params["log_std"], state @ params["v"]
+
+    params = {"w": 0.3 * jax.random.normal(k[1], (4, 2)), "log_std": jnp.array([-0.5, -1.0]),
+              "v": jax.random.normal(k[2], (4,))}
+    action = jax.random.normal(k[3], (n, 2))
+    logp = gaussian_logp(action, x @ params["w"], params["log_std"]) + 0.3 * jax.random.normal(k[4], (n,))
+    live = np.zeros(n, np.float32)
+    live[[0, 2, 3, 5, 8, 9, 11]] = 1.0
+    batch = Transition(scans=jnp.zeros((n, 1, 1)), state=x, action=action, logp=logp,
+                       value=jax.random.normal(k[5], (n,)), reward=jnp.zeros(n), done=jnp.zeros(n, bool),
+                       live=jnp.asarray(live))
+    adv, ret = jax.random.normal(k[6], (n,)), jax.random.normal(k[7], (n,))
+    keep = np.flatnonzero(live)
+    sub = jax.tree.map(lambda a: a[keep], batch._replace(live=None))
+    cfg = PPOConfig(norm_adv=True)
+    f = lambda b, a, r: jax.value_and_grad(lambda p: ppo_loss(p, apply_fn, b, a, r, cfg), has_aux=True)(params)
+    (l_m, aux_m), g_m = f(batch, adv, ret)
+    (l_s, aux_s), g_s = f(sub, adv[keep], ret[keep])
+    assert float(l_m) == pytest.approx(float(l_s), rel=1e-5, abs=1e-6)
+    for key in aux_s:
+        assert float(aux_m[key]) == pytest.approx(float(aux_s[key]), rel=1e-5, abs=1e-6), key
+    for a, b in zip(jax.tree.leaves(g_m), jax.tree.leaves(g_s)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    (l_all, _), _ = f(batch._replace(live=jnp.ones(n)), adv, ret)
+    (l_none, _), _ = f(batch._replace(live=None), adv, ret)
+    assert float(l_all) == pytest.approx(float(l_none), rel=1e-5)
+    assert abs(float(l_m) - float(l_none)) > 1e-3  # the mask changes it
+
+
 def test_ppo_config_validation():
     with pytest.raises(ValueError, match="ppo.lr"):
         PPOConfig(lr=-1.0).validate()

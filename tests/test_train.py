@@ -543,3 +543,22 @@ def test_final_kl_anneal_schedule_and_run(tmp_path):
     loss = lambda rs, h: [r[h.index("loss")] for r in rs]  # noqa: E731
     assert loss(rows, head)[:4] == loss(o_rows, o_head)[:4]  # the same training until the anneal starts
     assert "# from step_000000003" in (br / "command.txt").read_text()
+
+
+def test_static_robots_flag_reaches_the_multi_robot_stages_and_trains(tmp_path):
+    """``--static-robots``: the multi-robot stages' training scenes stand that share of their robots
+    still (``episode.static_fraction``), the single-robot stages none; bad values are refused with
+    the flag's name; a run with it trains to finite weights and records the flag."""
+    cfg = TrainConfig(static_robots=0.25).validate()
+    assert cfg.env_config("multi-10-swap").episode.static_fraction == 0.25
+    assert cfg.env_config("single-30").episode.static_fraction == 0.0
+    assert TrainConfig().env_config("multi-10").episode.static_fraction == 0.0
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="--static-robots"):
+            TrainConfig(static_robots=bad).validate()
+    tiny = dict(TINY, preset="multi-10", stages=("multi-10",), num_envs_multi=1)
+    out = train(TrainConfig(**tiny, static_robots=0.5, total_steps=2 * 80, out=str(tmp_path / "s")))
+    pol = checkpoint.load(out)
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(pol.params))
+    saved = json.loads((tmp_path / "s" / "config.json").read_text())
+    assert saved["train"]["static_robots"] == 0.5 and saved["env"]["episode"]["static_fraction"] == 0.5
