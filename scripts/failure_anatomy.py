@@ -50,10 +50,21 @@ def load_results(path: str | Path, records: bool = True) -> list[dict]:
     return results
 
 
+def partner_frozen(records: list[dict]) -> list[bool]:
+    """For each robot-robot collision of ``records`` (in order), whether the robot hit had already
+    ended its own trial (arrived or collided at an earlier step): in the evaluation it then stands
+    where it stopped, a static disk (SPEC §6), which training never shows without --static-robots."""
+    ended = {(r["episode"], r["agent"]): r["steps"] for r in records}
+    return [ended.get((r["episode"], r["hit"]["index"]), 10 ** 9) < r["hit"]["step"] for r in records
+            if r["outcome"] == "collision" and r.get("hit") and r["hit"]["kind"] == "robot"]
+
+
 def collision_table(records: list[dict], v_max: float = 1.0) -> list[dict]:
     """One row per kind of thing hit: count, median speed, share fast, median closing speed,
-    median |bearing| and share of side swipes, median time and share in the first 3 s."""
+    median |bearing| and share of side swipes, median time and share in the first 3 s; for robots
+    also how many of the robots hit had stopped already (``partner_frozen``)."""
     hits = [r["hit"] for r in records if r["outcome"] == "collision" and r.get("hit")]
+    frozen = sum(partner_frozen(records))
     rows = []
     for kind in sorted({h["kind"] for h in hits}):
         hh = [h for h in hits if h["kind"] == kind]
@@ -64,7 +75,8 @@ def collision_table(records: list[dict], v_max: float = 1.0) -> list[dict]:
         rows.append({"kind": kind, "n": len(hh), "speed_median": float(np.median(sp)),
                      "fast_share": float(np.mean(sp > 0.8 * v_max)), "closing_median": float(np.median(cs)),
                      "bearing_median": float(np.median(b)), "side_share": float(np.mean(b > 45.0)),
-                     "time_median": float(np.median(t)), "early_share": float(np.mean(t < 3.0))})
+                     "time_median": float(np.median(t)), "early_share": float(np.mean(t < 3.0)),
+                     "frozen": frozen if kind == "robot" else None})
     return rows
 
 
@@ -115,12 +127,14 @@ def main(argv: list[str] | None = None) -> None:
             v_max = float(res.get("env_config", {}).get("robot", {}).get("v_max", 1.0))
             print(f"\n{res['policy']} on {res['protocol']} (seed {res['seed']}, {res['trials']} trials): "
                   f"SR {res['SR']:.1f} / CR {res['CR']:.1f} / TR {res['TR']:.1f} %\n")
-            print("| hit | n | speed m/s (median) | fast | closing m/s | abs. bearing deg | side swipes | time s | first 3 s |")
-            print("|---|---|---|---|---|---|---|---|---|")
+            print("| hit | n | speed m/s (median) | fast | closing m/s | abs. bearing deg | side swipes | time s | "
+                  "first 3 s | into a stopped robot |")
+            print("|---|---|---|---|---|---|---|---|---|---|")
             for r in collision_table(res["records"], v_max):
                 print(f"| {r['kind']} | {r['n']} | {r['speed_median']:.2f} | {100 * r['fast_share']:.0f} % | "
                       f"{r['closing_median']:.2f} | {r['bearing_median']:.0f} | {100 * r['side_share']:.0f} % | "
-                      f"{r['time_median']:.1f} | {100 * r['early_share']:.0f} % |")
+                      f"{r['time_median']:.1f} | {100 * r['early_share']:.0f} % | "
+                      f"{'-' if r['frozen'] is None else r['frozen']} |")
             if plan is not None and (plan["protocol"], plan["seed"]) != (res["protocol"], res["seed"]):
                 print(f"\n(--plan is for {plan['protocol']} seed {plan['seed']}: no detour table for this one)")
             elif plan is not None:

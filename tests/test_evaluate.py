@@ -294,14 +294,17 @@ def test_failure_anatomy_tables_on_hand_made_records(tmp_path, capsys):
         {"episode": 0, "agent": 0, "outcome": "collision", "steps": 30, "hit": hit("obstacle", 0.95, 70.0, 2.0)},
         {"episode": 1, "agent": 0, "outcome": "collision", "steps": 90, "hit": hit("obstacle", 0.90, -80.0, 6.0)},
         {"episode": 2, "agent": 0, "outcome": "collision", "steps": 60, "hit": hit("robot", 0.30, 5.0, 4.0)},
+        {"episode": 2, "agent": 1, "outcome": "success", "steps": 40, "hit": None},  # agent 0 hit it at 60
         {"episode": 3, "agent": 0, "outcome": "success", "steps": 50, "hit": None},
         {"episode": 4, "agent": 0, "outcome": "trap", "steps": 625, "hit": None},
     ]
+    records[2]["hit"]["index"] = 1  # the robot hit is agent 1 of episode 2
     obst, robot = collision_table(records)
     shares = (obst["kind"], obst["n"], obst["fast_share"], obst["side_share"], obst["early_share"])
     assert shares == ("obstacle", 2, 1.0, 1.0, 0.5)
     assert obst["bearing_median"] == pytest.approx(75.0) and obst["speed_median"] == pytest.approx(0.925)
-    assert (robot["n"], robot["fast_share"], robot["side_share"]) == (1, 0.0, 0.0)
+    assert (robot["n"], robot["fast_share"], robot["side_share"], robot["frozen"]) == (1, 0.0, 0.0, 1)
+    assert obst["frozen"] is None
     plan = [{"episode": e, "agent": 0, "path_m": p, "straight_m": 4.0}
             for e, p in enumerate([4.2, 8.0, 5.0, 4.1, None])]
     rows = {r["detour"]: r for r in detour_table(records, plan)}
@@ -309,13 +312,14 @@ def test_failure_anatomy_tables_on_hand_made_records(tmp_path, capsys):
     assert rows["1.15-1.60"]["collision"] == 100.0 and rows[">= 1.60"]["collision"] == 100.0
     assert rows["no path"]["trap"] == 100.0
     ev_json = tmp_path / "eval.json"
-    ev_json.write_text(json.dumps({"results": [{"policy": "p", "protocol": "table2", "seed": 0, "trials": 5,
-                                                "SR": 20.0, "CR": 60.0, "TR": 20.0, "records": records}]}))
+    ev_json.write_text(json.dumps({"results": [{"policy": "p", "protocol": "table2", "seed": 0, "trials": 6,
+                                                "SR": 33.3, "CR": 50.0, "TR": 16.7, "records": records}]}))
     plan_json = tmp_path / "plan.json"
     plan_json.write_text(json.dumps({"plan": {"protocol": "table1", "seed": 0, "trials": plan}}))
     main([str(ev_json), "--plan", str(plan_json)])
     out = capsys.readouterr().out
     assert "| obstacle | 2 | 0.93 | 100 % |" in out and "no detour table" in out
+    assert out.count("| 1 |\n") == 1  # the robot row: its one hit went into a robot that had arrived
     with pytest.raises(SystemExit, match="not a file"):
         main([str(tmp_path / "missing.json")])
     (tmp_path / "bad.json").write_text(json.dumps({"results": [{"policy": "p"}]}))
