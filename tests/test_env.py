@@ -527,3 +527,32 @@ def test_static_robots_stand_still_for_the_scene_and_are_redrawn_with_it():
     assert all(bool(ev.reset(jax.random.PRNGKey(s))[0].active.all()) for s in range(5))
     with pytest.raises(ValueError, match="static_fraction"):
         preset("multi-10").override(episode={"static_fraction": 1.0})
+
+
+def test_a_robot_standing_still_in_training_is_seen_and_hit_like_a_static_disk():
+    """A training-mode robot made inactive (as ``episode.static_fraction`` makes some): the other
+    robot's scan sees it ahead, drives into it as a robot hit (and is restored by the replay), while
+    the standing one neither moves nor collides itself."""
+    from lstp_jax.env import HIT_ROBOT
+    cfg = preset("single-5").without_noise().override(world={"num_agents": 2}, episode={"max_steps": 200})
+    scene = scene_from_dict({"arena": [8, 8], "obstacles": [],
+                             "agents": [{"x": -1.0, "y": 0.5, "yaw": 0.0, "goal": [3.0, 0.5]},
+                                        {"x": 0.5, "y": 0.5, "yaw": 0.0, "goal": [-3.0, 0.5]}]}, cfg)
+    env = NavEnv(cfg, scene)
+    step = jax.jit(env.step)
+    state, obs = env.reset(jax.random.PRNGKey(0))
+    state = state.replace(active=jnp.array([True, False]))
+    ahead = np.asarray(obs.scans)[0, -1]  # agent 0's newest scan: the standing robot 1.5 m ahead
+    beams = ahead.shape[-1]
+    assert ahead[beams // 2 - 2: beams // 2 + 3].max() < 0.5 * ahead.max()
+    act = jnp.concatenate([FORWARD, FORWARD])
+    for i in range(150):  # 1.14 m to contact at up to 1 m/s, 60 Hz
+        state, obs, r, done, info = step(jax.random.PRNGKey(i), state, act)
+        np.testing.assert_allclose(state.pos[1], [0.5, 0.5], atol=1e-6)
+        assert not bool(info["collided"][1]) and float(r[1]) == 0.0
+        if bool(info["collided"][0]):
+            assert int(info["hit_kind"][0]) == HIT_ROBOT and int(info["hit_index"][0]) == 1
+            assert bool(info["restored"][0])
+            break
+    else:
+        raise AssertionError("agent 0 never reached the standing robot")
