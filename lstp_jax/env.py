@@ -245,9 +245,8 @@ class NavEnv:
         snap = Snapshot(pos=scene.start_pos, yaw=scene.start_yaw, wheels=zeros2, vel=zeros2, frames=frames)
         dist = jnp.linalg.norm(scene.goal - scene.start_pos, axis=-1)
         active = jnp.ones((a,), bool)
-        ep = cfg.episode
-        if ep.mode == "train" and ep.static_fraction > 0:  # robots that stand still for the whole scene
-            active = jax.random.uniform(jax.random.fold_in(key, 11), (a,)) >= ep.static_fraction
+        if self.static_robots_on:
+            active = jax.random.uniform(jax.random.fold_in(key, 11), (a,)) >= cfg.episode.static_fraction
         state = EnvState(
             scene=scene, pos=scene.start_pos, yaw=scene.start_yaw, wheels=zeros2, vel=zeros2, frames=frames,
             goal=scene.goal, dist=dist, t=jnp.zeros((), jnp.int32), active=active,
@@ -255,6 +254,11 @@ class NavEnv:
             buffer=init_buffer(snap, cfg.replay.buffer_len), ep_steps=jnp.zeros((a,), jnp.int32),
             best_dist=dist, stall=jnp.zeros((a,), jnp.int32), **self._no_fields(a))
         return state, _observe(state, cfg.lidar, cfg.robot.dt)
+
+    @property
+    def static_robots_on(self) -> bool:
+        """Whether training scenes stand some robots still for the whole scene (``episode.static_fraction``)."""
+        return self.config.episode.mode == "train" and self.config.episode.static_fraction > 0
 
     @property
     def geodesic_on(self) -> bool:

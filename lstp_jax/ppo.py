@@ -173,6 +173,14 @@ def gae(reward: jax.Array, value: jax.Array, done: jax.Array, last_value: jax.Ar
     return advs, advs + value
 
 
+def live_mean(x: jax.Array, live: Optional[jax.Array]) -> jax.Array:
+    """The mean of ``x`` over the samples where ``live`` is 1 (``jnp.mean`` when ``live`` is None)."""
+    if live is None:
+        return jnp.mean(x)
+    w = live.astype(jnp.float32)
+    return jnp.sum(w * x) / jnp.maximum(jnp.sum(w), 1.0)
+
+
 def ppo_loss(params, apply_fn, batch: Transition, adv: jax.Array, ret: jax.Array, cfg: PPOConfig):
     """Clipped surrogate + clipped value loss - entropy bonus; returns (loss, aux metrics).
     With ``batch.live`` every mean (and the advantage normalisation) is over the live samples only,
@@ -181,12 +189,7 @@ def ppo_loss(params, apply_fn, batch: Transition, adv: jax.Array, ret: jax.Array
     logp = gaussian_logp(batch.action, mean, log_std)
     log_ratio = logp - batch.logp
     ratio = jnp.exp(log_ratio)
-    if batch.live is None:
-        avg = jnp.mean
-    else:
-        w = batch.live.astype(jnp.float32)
-        n = jnp.maximum(jnp.sum(w), 1.0)
-        avg = lambda x: jnp.sum(w * x) / n  # noqa: E731
+    avg = lambda x: live_mean(x, batch.live)  # noqa: E731
     if cfg.norm_adv:
         mu = avg(adv)
         adv = (adv - mu) / (jnp.sqrt(avg((adv - mu) ** 2)) + 1e-8)
@@ -270,8 +273,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
     apply_fn = net.apply
     S = state_dim(net)
     stall = S == 5
-    # robots that stand still for a scene (episode.static_fraction): their samples leave the loss
-    masked = cfg_env.episode.mode == "train" and cfg_env.episode.static_fraction > 0
+    masked = env.static_robots_on  # their samples leave the loss
 
     def init_impl(key, params, opt_state) -> RunnerState:
         k_net, k_env, k_run = jax.random.split(key, 3)
@@ -386,8 +388,7 @@ def make_train(env: NavEnv, net: nn.Module, ppo: PPOConfig, num_envs: int, stagg
                                                 jax.random.split(k_perm, ppo.epochs))
         metrics = jax.tree.map(jnp.mean, aux)
         if masked:  # over the live samples
-            w = flat.live
-            wvar = lambda x: jnp.sum(w * (x - jnp.sum(w * x) / jnp.maximum(w.sum(), 1.0)) ** 2) / jnp.maximum(w.sum(), 1.0)  # noqa: E731
+            wvar = lambda x: live_mean((x - live_mean(x, flat.live)) ** 2, flat.live)  # noqa: E731
             var_y, var_res = wvar(ret_f), wvar(ret_f - flat.value)
         else:
             var_y, var_res = jnp.var(ret_f), jnp.var(ret_f - flat.value)
