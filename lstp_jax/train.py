@@ -796,13 +796,20 @@ DAgger warm start from the planner expert (attempt 18: +15.8 points on table2-or
 table1 against ``lstp-nav-ppo``, screening means of two seeds), PPO's step size starting at 1e-5
 (attempt 24: the first update after the warm start keeps KL 0.006-0.008 instead of 1.7-12.9), the
 scan read on a log scale (attempt 32) and the stall clock as an input (attempt 34: the first pair to
-pass the screening rule, seed 3 means table1 73.2 / table2-orig 82.1 against bars 69.4 / 62.9);
+pass the screening rule, seed 3 means table1 73.2 / table2-orig 82.1 against bars 69.4 / 62.9), the goal
+term on the geodesic distance (attempts 40-41) and the last stage's swap on an 8 m circle outside the
+field, ``multi-10-swap-r8`` (attempt 44: the second pair to pass it, on attempt 41's stricter bars, tails
+table1 78.7 / table2-orig 81.7 against 74.3 / 75.3);
 ``lstp-nav-ppo``: the curriculum with pure PPO from a random network, as the paper trains
 (``lstp-nav`` before attempt 18), with the spec's linear scan and no stall clock. What each
 setting is for and the experiments behind it are in docs/training-log.md."""
 RECIPES["lstp-nav"] = dict(RECIPES["lstp-nav-ppo"], warm_start="dagger",
                            ppo=dataclasses.replace(RECIPES["lstp-nav-ppo"]["ppo"], lr=1e-5),
-                           range_encoding="log", stall_input=True)
+                           range_encoding="log", stall_input=True,
+                           # attempt 44 (session 33): the goal term on the geodesic distance and the
+                           # swap's circle at 8 m, after a run-up outside the clutter
+                           goal_progress="geodesic",
+                           stages=("single-5", "single-15", "single-30", "multi-10-swap-r8"))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -15,7 +15,8 @@ from lstp_jax import checkpoint
 from lstp_jax.networks import command_from_action, state_dim
 
 ROOT = Path(__file__).resolve().parents[1] / "checkpoints"
-SHIPPED = {"lstp": ("lstp", "hs"), "lstp-a14": ("lstp", "hs"), "lstp-recipe-s0": ("lstp", "hs"),
+SHIPPED = {"lstp": ("lstp", "hs"), "lstp-a14": ("lstp", "hs"), "lstp-recipe-s1": ("lstp", "hs"),
+           "lstp-a34": ("lstp", "hs"), "lstp-a34-s1": ("lstp", "hs"),
            "lstp-a18": ("lstp", "hs"), "lstp-a18-s1": ("lstp", "hs"),
            "lstp-ppo": ("lstp", "hs"), "lstp-ppo-s1": ("lstp", "hs"), "lstp-swap": ("lstp", "hs"),
            "gru": ("gru", "hs"), "cnn": ("cnn", "hs"), "linear": ("linear", "hs"),
@@ -47,9 +48,14 @@ PARAMS = {  # checkpoint.tree_sha256 of each one's parameters and their count, a
     "lstp-a18": ("b09ad5b525182fa7aa74a39f09cdd87e883d29e5d1ea0e1e7d5644ddeea94e45", 1350789),
     "lstp-a18-s1": ("ae5fd5411cb77d79c8b1de8a264ed8d73de27cb4370610dafe9754ed90e0b127", 1350789),
     # attempt 34 (session 25): the recipe with the log-scale scan and the stall clock (256 more
-    # parameters: the stall input's kernel row), seeds 1 and 0, final checkpoints
-    "lstp": ("d740df438f5f8c62a5e17b00ccc86be95acf02e8414e5c15e9a79d0ff15fb4fe", 1351045),
-    "lstp-recipe-s0": ("87d9203ed4909dc46d75275c43700756630d5b222c556b2de436b67a9b62cdaa", 1351045),
+    # parameters: the stall input's kernel row), seeds 1 and 0, final checkpoints (checkpoints/lstp and
+    # lstp-recipe-s0 until session 32)
+    "lstp-a34-s1": ("d740df438f5f8c62a5e17b00ccc86be95acf02e8414e5c15e9a79d0ff15fb4fe", 1351045),
+    "lstp-a34": ("87d9203ed4909dc46d75275c43700756630d5b222c556b2de436b67a9b62cdaa", 1351045),
+    # attempt 44 (session 33): the recipe with the geodesic goal term and the 8 m swap stage, seeds 0
+    # and 1, final checkpoints
+    "lstp": ("f5738c61e510fe642959c61cbadae0955e014630aecd26c08de1d221283bc408", 1351045),
+    "lstp-recipe-s1": ("3a7736e3a7c03b319fa8b4b4f88910c6d8047cf5f0197a4ea4f160ac772caaa3", 1351045),
     # attempt 37 (session 26): the recipe with the conventional obstacle reward, seed 0, final checkpoint
     "lstp-conventional": ("3f5443fdbf62f0f1b4186fcd4b1ac8b0898cd9af5cde6ca44e3bc1b7d54c8dde", 1351045),
 }

@@ -382,12 +382,16 @@ def test_flags_start_from_the_demo_recipe_unless_told(monkeypatch, tmp_path):
     T.main(["--recipe", "lstp-nav-ppo", "--out", str(tmp_path / "d")])
     assert seen[-1].warm_start == "none" and seen[-1].recipe == "lstp-nav-ppo"
     assert dataclasses.replace(seen[-1], warm_start="dagger", recipe="lstp-nav", out=rec.out, ppo=rec.ppo,
-                               range_encoding="log", stall_input=True) == rec
-    # attempt 34's flags are the recipe's (its screening passed): the same config without them
+                               range_encoding="log", stall_input=True, goal_progress="geodesic",
+                               stages=rec.stages) == rec
+    assert rec.stages[-1] == "multi-10-swap-r8" and seen[-1].stages[-1] == "multi-10-swap"
+    # attempts 34's and 44's flags are the recipe's (their screenings passed): the same config without them
     T.main(["--recipe", "lstp-nav", "--out", str(tmp_path / "e")])
-    T.main(["--recipe", "lstp-nav", "--ppo.lr", "1e-5", "--range-encoding", "log", "--stall-input", "--out", str(tmp_path / "e")])
+    T.main(["--recipe", "lstp-nav", "--ppo.lr", "1e-5", "--range-encoding", "log", "--stall-input", "--goal-progress",
+            "geodesic", "--stages", "single-5", "single-15", "single-30", "multi-10-swap-r8", "--out", str(tmp_path / "e")])
     assert seen[-2] == seen[-1] and seen[-1].ppo.lr == 1e-5 and seen[-1].range_encoding == "log" and seen[-1].stall_input
     assert seen[-3].ppo.lr == PPOConfig().lr and seen[-3].range_encoding == "linear" and not seen[-3].stall_input  # lstp-nav-ppo
+    assert seen[-3].goal_progress is None  # lstp-nav-ppo keeps the spec's progress measure
     with pytest.raises(SystemExit):
         T.main(["--recipe", "nope"])
 
