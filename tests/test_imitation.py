@@ -268,7 +268,7 @@ def test_train_dagger_multi_episodes_reaches_the_imitation_config():
     from lstp_jax.train import RECIPES, TrainConfig
     tc = dataclasses.replace(TrainConfig(), **RECIPES["lstp-nav"], dagger_multi_episodes=8).validate()
     ic = tc.imitation_config("x").validate()
-    assert (ic.multi_stage, ic.multi_episodes, ic.expert.robots) == ("multi-10-swap", 8, "orca")
+    assert (ic.multi_stage, ic.multi_episodes, ic.expert.robots) == ("multi-10-swap-r8", 8, "orca")  # the last stage (attempt 44)
     assert ic.stages == ("single-5", "single-15", "single-30")
     plain = dataclasses.replace(TrainConfig(), **RECIPES["lstp-nav"]).imitation_config("x")
     assert plain.multi_stage is None and plain.expert.robots == "ignore"  # the recipe's clone is unchanged
