@@ -178,22 +178,35 @@ def _short(e: Exception, n: int = 300) -> str:
     return msg if len(msg) <= n else msg[:n] + " ..."
 
 
+def _closed_loop(exc: BaseException | None) -> bool:
+    return isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
+
+
 def _quiet_closed_loop() -> None:
     """After a failed orbax restore, tensorstore reads still in flight complete on a closed asyncio
-    loop and each prints a 'RuntimeError: Event loop is closed' traceback (via
-    ``sys.unraisablehook``). Drop exactly those; every other unraisable error still prints."""
+    loop, and each prints a 'RuntimeError: Event loop is closed' traceback: through
+    ``sys.unraisablehook``, or (a callback run on one of tensorstore's own threads, which calls
+    ``PyErr_Print``) through ``sys.excepthook``. Drop exactly those in both hooks; every other
+    error still prints."""
     import sys
-    if getattr(sys.unraisablehook, "lstp_quiet", False):
-        return
-    previous = sys.unraisablehook
+    if not getattr(sys.unraisablehook, "lstp_quiet", False):
+        previous_unraisable = sys.unraisablehook
 
-    def hook(u):
-        if isinstance(u.exc_value, RuntimeError) and str(u.exc_value) == "Event loop is closed":
-            return
-        previous(u)
+        def unraisable(u):
+            if not _closed_loop(u.exc_value):
+                previous_unraisable(u)
 
-    hook.lstp_quiet = True
-    sys.unraisablehook = hook
+        unraisable.lstp_quiet = True
+        sys.unraisablehook = unraisable
+    if not getattr(sys.excepthook, "lstp_quiet", False):
+        previous_except = sys.excepthook
+
+        def excepthook(kind, value, tb):
+            if not _closed_loop(value):
+                previous_except(kind, value, tb)
+
+        excepthook.lstp_quiet = True
+        sys.excepthook = excepthook
 
 
 def _leaf_array(x) -> np.ndarray:
@@ -327,10 +340,10 @@ def load(path: str | Path) -> LoadedPolicy:
             raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: {_meta_name(ckpt)} lacks {k!r}")
     if not (ckpt / "params").is_dir():
         raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: no params/ folder")
+    _quiet_closed_loop()  # before the restore: a late callback can print as soon as orbax's loop closes
     try:
         params = _checkpointer().restore(ckpt.absolute() / "params")
     except Exception as e:  # orbax raises several types for damaged files
-        _quiet_closed_loop()
         raise CheckpointError(f"corrupt checkpoint {str(ckpt)!r}: params do not load ({type(e).__name__}: "
                               f"{_short(e)})") from None
     try:
@@ -349,6 +362,7 @@ def restore_runner(ckpt: Path, target: Any) -> Any:
     if not (ckpt / "runner").is_dir():
         raise CheckpointError(f"checkpoint {str(ckpt)!r} has no runner/ state to resume from")
     shapes = lambda tree: jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), tree)  # noqa: E731
+    _quiet_closed_loop()
     try:
         runner = _checkpointer().restore(ckpt.absolute() / "runner", shapes(target))
     except Exception as e:
@@ -362,7 +376,6 @@ def restore_runner(ckpt: Path, target: Any) -> Any:
                 continue
             _check_sum(ckpt, read_meta(ckpt), "runner_sha256", jax.device_get(old), "runner")
             return _with_added_fields(old, target)
-        _quiet_closed_loop()
         raise CheckpointError(f"checkpoint {str(ckpt)!r}: runner state does not load into this "
                               f"configuration or code version ({type(e).__name__}: {_short(e)}); its policy "
                               f"parameters still load (lstp_jax.checkpoint.load, or --init-params to "

@@ -79,10 +79,14 @@ def test_checkpoint_without_checksum_loads(tmp_path):
 
 def test_damaged_orbax_files_give_one_line_and_no_event_loop_tracebacks(tmp_path, monkeypatch, capsys):
     """A damaged OCDBT manifest: one short line naming the checkpoint; the 'Event loop is closed'
-    tracebacks that tensorstore's late callbacks print afterwards (via sys.unraisablehook) are
-    dropped, other unraisable errors are not."""
+    tracebacks that tensorstore's late callbacks print afterwards (via sys.unraisablehook, or via
+    PyErr_Print and so sys.excepthook from tensorstore's own threads: CI's failure of session 33) are
+    dropped, other errors are not."""
+    import ctypes
     import sys
+    import threading
     monkeypatch.setattr(sys, "unraisablehook", sys.__unraisablehook__)
+    monkeypatch.setattr(sys, "excepthook", sys.__excepthook__)
     ck = checkpoint.save(tmp_path / "run", 1, _params(), None, dict(META))
     man = ck / "params" / "manifest.ocdbt"
     b = bytearray(man.read_bytes())
@@ -104,6 +108,15 @@ def test_damaged_orbax_files_give_one_line_and_no_event_loop_tracebacks(tmp_path
     assert capsys.readouterr().err == ""
     Raises("something else")
     assert "something else" in capsys.readouterr().err
+
+    def printed(msg):  # PyRun_SimpleString reports its exception with PyErr_Print, on a non-Python thread's way
+        t = threading.Thread(target=ctypes.pythonapi.PyRun_SimpleString, args=(f"raise RuntimeError({msg!r})".encode(),))
+        t.start()
+        t.join()
+        return capsys.readouterr().err
+
+    assert printed("Event loop is closed") == ""
+    assert "RuntimeError: something else" in printed("something else")
 
 
 def _names(run: Path) -> list[str]:
