@@ -109,7 +109,7 @@ def test_damaged_orbax_files_give_one_line_and_no_event_loop_tracebacks(tmp_path
     Raises("something else")
     assert "something else" in capsys.readouterr().err
 
-    def printed(msg):  # PyRun_SimpleString reports its exception with PyErr_Print, on a non-Python thread's way
+    def printed(msg):  # PyRun_SimpleString reports its exception through PyErr_Print, as those callbacks do
         t = threading.Thread(target=ctypes.pythonapi.PyRun_SimpleString, args=(f"raise RuntimeError({msg!r})".encode(),))
         t.start()
         t.join()
